@@ -1,0 +1,1 @@
+"""cli: the `v2f` command, a thin face over the library."""

@@ -1,0 +1,1 @@
+"""pointing: from an instruction and the fixed camera image to a target pixel and a 3D waypoint."""

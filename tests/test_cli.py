@@ -1,0 +1,32 @@
+"""The `v2f` command: JSON on stdout, errors in one line with exit status 2."""
+
+import json
+
+import pytest
+
+from cli.main import main
+
+
+def test_sim_check_json_has_the_documented_keys(capsys):
+    status = main(["sim", "check", "--json"])
+    figures = json.loads(capsys.readouterr().out)
+    for key in (
+        "fk_max_error_m",
+        "free_wrench_max_n",
+        "press_force_error_n",
+        "deproject_max_error_m",
+        "realtime_factor",
+    ):
+        assert key in figures and figures[key] >= 0
+    # The physics figures are deterministic; the real-time factor depends on the machine's load.
+    assert figures["fk_max_error_m"] <= 1e-4
+    assert figures["free_wrench_max_n"] <= 0.5
+    assert figures["press_force_error_n"] <= 0.5
+    assert figures["deproject_max_error_m"] <= 0.002
+    assert status == (0 if figures["passed"] else 1)
+
+
+def test_unknown_command_is_a_usage_error():
+    with pytest.raises(SystemExit) as exited:
+        main(["fly"])
+    assert exited.value.code == 2

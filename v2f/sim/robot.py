@@ -1,0 +1,212 @@
+"""The simulated xArm6: MuJoCo physics at 600 Hz under a 30 Hz command interface."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import mujoco
+import numpy as np
+
+from v2f.errors import CommandError, ConfigError
+from v2f.geometry import Pose, quat_from_matrix
+from v2f.robot import Observation
+from v2f.sim.cameras import CameraRig
+from v2f.sim.control import ArmController, ImpedanceGains, JointGains
+from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS, FTSensor, WrenchNoise
+from v2f.sim.model import ARM_JOINTS, TCP_SITE, TOOL_PREFIX, WorldConfig, build_world_spec
+from v2f.sim.published_kinematics import LOWER, UPPER
+
+# Flange pointing down over the table, elbow up: TCP about 0.4 m in front of the base.
+HOME_JOINTS = (0.0, -0.3, -1.0, 0.0, 1.3, 0.0)
+# Shoulder (joint 2) height and the largest flange distance from it, with the tool added on top.
+SHOULDER = np.array([0.0, 0.0, 0.267])
+ARM_REACH_M = 0.70
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    world: WorldConfig = field(default_factory=WorldConfig)
+    control_hz: float = 30.0
+    wrench_noise: WrenchNoise = field(default_factory=lambda: WRENCH_NOISE_PRESETS["realistic"])
+    impedance: ImpedanceGains = field(default_factory=ImpedanceGains)
+    joint_gains: JointGains = field(default_factory=JointGains)
+    home_joints: tuple[float, ...] = HOME_JOINTS
+    home_jitter_rad: float = 0.0  # uniform joint noise at reset, seeded
+    render: bool = True  # False skips the cameras (fast physics-only runs)
+
+    def with_tool(self, tool: str) -> SimConfig:
+        return replace(self, world=replace(self.world, tool=tool))
+
+
+class SimRobot:
+    """Implements `v2f.robot.Robot` on MuJoCo. Not thread-safe; one per process or worker."""
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        self.config = config = config or SimConfig()
+        substeps = config.world.physics_hz / config.control_hz
+        if abs(substeps - round(substeps)) > 1e-9 or substeps < 1:
+            raise ConfigError(
+                f"physics_hz ({config.world.physics_hz}) must be a whole multiple of control_hz ({config.control_hz})"
+            )
+        self.substeps = int(round(substeps))
+        self.control_hz = config.control_hz
+        self.spec = build_world_spec(config.world)
+        self.model = self.spec.compile()
+        self.data = mujoco.MjData(self.model)
+
+        joint_ids = [self.model.joint(name).id for name in ARM_JOINTS]
+        self.arm_qpos = np.array([self.model.jnt_qposadr[j] for j in joint_ids])
+        self.arm_dofs = np.array([self.model.jnt_dofadr[j] for j in joint_ids])
+        self.arm_actuators = np.array([self.model.actuator(name).id for name in ARM_JOINTS])
+        self.tcp_site = self.model.site(TCP_SITE).id
+        self._gripper_actuator = self._find(mujoco.mjtObj.mjOBJ_ACTUATOR, TOOL_PREFIX + "gripper")
+        self._finger_joint = self._find(mujoco.mjtObj.mjOBJ_JOINT, TOOL_PREFIX + "finger_left")
+
+        self.controller = ArmController(self.model, self.arm_dofs, self.tcp_site, LOWER, UPPER)
+        self.controller.impedance = config.impedance
+        self.controller.joint_gains = config.joint_gains
+        self.ft = FTSensor(self.model, "ft_sensor", "ft_site", TCP_SITE, config.wrench_noise, config.control_hz)
+        w = config.world
+        self.cameras = CameraRig(self.model, w.image_width, w.image_height) if config.render else None
+        self.reset(seed=0)
+
+    def _find(self, kind: mujoco.mjtObj, name: str) -> int | None:
+        index = mujoco.mj_name2id(self.model, kind, name)
+        return None if index < 0 else index
+
+    # -- Robot protocol -------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None) -> Observation:
+        rng = np.random.default_rng(seed)
+        mujoco.mj_resetData(self.model, self.data)
+        home = np.array(self.config.home_joints) + rng.uniform(-1, 1, 6) * self.config.home_jitter_rad
+        self.data.qpos[self.arm_qpos] = np.clip(home, LOWER, UPPER)
+        self.controller.rest_posture = np.array(self.config.home_joints)
+        self.controller.hold(self.data.qpos[self.arm_qpos])
+        self._gripper_target = 0.0
+        self._apply_gripper()
+        mujoco.mj_forward(self.model, self.data)
+        # Start in equilibrium: with zero torque the arm would be accelerating under gravity at
+        # the instant the sensor is tared.
+        self.data.ctrl[self.arm_actuators] = self.controller.torques(self.data)
+        mujoco.mj_forward(self.model, self.data)
+        self.ft.reset(rng)
+        self.ft.tare(self.data)
+        return self.observe() if self.cameras else self._observe_without_images()
+
+    def observe(self) -> Observation:
+        if self.cameras is None:
+            raise RuntimeError("this SimRobot was built with render=False; use observe_state()")
+        rgb_fixed, depth_fixed = self.cameras.render(self.data, "fixed", depth=True)
+        rgb_wrist, _ = self.cameras.render(self.data, "wrist")
+        return self._observation(rgb_fixed, depth_fixed, rgb_wrist)
+
+    def _observe_without_images(self) -> Observation:
+        w = self.config.world
+        blank = np.zeros((w.image_height, w.image_width, 3), np.uint8)
+        return self._observation(blank, np.zeros(blank.shape[:2], np.float32), blank)
+
+    observe_state = _observe_without_images
+
+    def command_tcp_pose(self, target: Pose) -> None:
+        position = np.asarray(target.position, dtype=float)
+        quat = np.asarray(target.quaternion, dtype=float)
+        if position.shape != (3,) or quat.shape != (4,):
+            raise CommandError(
+                f"pose target needs position (3,) and quaternion (4,), got {position.shape}, {quat.shape}"
+            )
+        if not (np.isfinite(position).all() and np.isfinite(quat).all()):
+            raise CommandError(f"pose target contains NaN or inf: position={position}, quaternion={quat}")
+        if abs(np.linalg.norm(quat) - 1.0) > 1e-3:
+            raise CommandError(
+                f"pose target quaternion must be unit length (w, x, y, z), got norm {np.linalg.norm(quat):.4f}"
+            )
+        tool_length = np.linalg.norm(self.data.site_xpos[self.tcp_site] - self.data.site("flange").xpos)
+        reach = np.linalg.norm(position - SHOULDER)
+        if reach > ARM_REACH_M + tool_length:
+            raise CommandError(
+                f"pose target {np.round(position, 3).tolist()} is {reach:.3f} m from the shoulder, beyond the "
+                f"arm's reach of {ARM_REACH_M + tool_length:.3f} m with this tool; move it closer to the base"
+            )
+        self.controller.track_pose(Pose(position.copy(), quat / np.linalg.norm(quat)))
+
+    def command_joints(self, joints: np.ndarray) -> None:
+        q = np.asarray(joints, dtype=float)
+        if q.shape != (6,):
+            raise CommandError(f"joint target must have 6 values, got shape {q.shape}")
+        if not np.isfinite(q).all():
+            raise CommandError(f"joint target contains NaN or inf: {q}")
+        outside = np.flatnonzero((q < LOWER) | (q > UPPER))
+        if outside.size:
+            details = ", ".join(f"joint{i + 1}={q[i]:.4f} not in [{LOWER[i]:.4f}, {UPPER[i]:.4f}]" for i in outside)
+            raise CommandError(f"joint target outside the xArm6 limits: {details}")
+        self.controller.hold(q)
+
+    def command_gripper(self, closure: float) -> None:
+        if not np.isfinite(closure) or not 0.0 <= closure <= 1.0:
+            raise CommandError(f"gripper closure must be in [0, 1] (0 open, 1 closed), got {closure}")
+        self._gripper_target = float(closure)
+
+    def tare(self) -> None:
+        self.ft.tare(self.data)
+
+    def step(self) -> None:
+        self.controller.refresh(self.data)
+        self._apply_gripper()
+        for _ in range(self.substeps):
+            mujoco.mj_step1(self.model, self.data)
+            self.data.ctrl[self.arm_actuators] = self.controller.torques(self.data)
+            mujoco.mj_step2(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)  # sensors and kinematics at the new time
+        self.ft.sample(self.data)
+
+    # -- helpers ---------------------------------------------------------------------------------
+
+    @property
+    def joints(self) -> np.ndarray:
+        return self.data.qpos[self.arm_qpos].copy()
+
+    @property
+    def tcp_pose(self) -> Pose:
+        rotation = self.data.site_xmat[self.tcp_site].reshape(3, 3)
+        return Pose(self.data.site_xpos[self.tcp_site].copy(), quat_from_matrix(rotation))
+
+    def tcp_velocity(self) -> np.ndarray:
+        velocity = np.empty(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self.tcp_site, velocity, 0)
+        return np.concatenate([velocity[3:], velocity[:3]])
+
+    def _apply_gripper(self) -> None:
+        if self._gripper_actuator is not None:
+            self.data.ctrl[self._gripper_actuator] = (
+                self._gripper_target * self.model.actuator_ctrlrange[self._gripper_actuator, 1]
+            )
+
+    def _gripper_state(self) -> float:
+        if self._finger_joint is None:
+            return 0.0
+        qpos = self.data.qpos[self.model.jnt_qposadr[self._finger_joint]]
+        return float(np.clip(qpos / self.model.jnt_range[self._finger_joint, 1], 0.0, 1.0))
+
+    def _observation(self, rgb_fixed: np.ndarray, depth_fixed: np.ndarray, rgb_wrist: np.ndarray) -> Observation:
+        cameras = self.cameras
+        fixed = cameras.info(self.data, "fixed") if cameras else None
+        wrist = cameras.info(self.data, "wrist") if cameras else None
+        return Observation(
+            time_s=float(self.data.time),
+            rgb_fixed=rgb_fixed,
+            depth_fixed=depth_fixed,
+            rgb_wrist=rgb_wrist,
+            tcp_pose=self.tcp_pose,
+            tcp_velocity=self.tcp_velocity(),
+            gripper=self._gripper_state(),
+            wrench_tcp=self.ft.read(),
+            joints=self.joints,
+            fixed_camera=fixed,
+            wrist_camera=wrist,
+        )
+
+    def close(self) -> None:
+        if self.cameras is not None:
+            self.cameras.close()
+            self.cameras = None
