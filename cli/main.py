@@ -1,8 +1,10 @@
 """The `v2f` command line: parses arguments, calls one library function, prints the result.
 
-Each area registers its own subcommands (`cli/sim.py`, ...). Human-readable output goes to
-stderr, `--json` output to stdout as one object. Known errors (`V2FError`) print one line and
-exit with status 2; anything else shows its traceback.
+Each area registers its own subcommands in its own module (`cli/sim.py`, ...), either at the top
+level or under one of the shared groups (`v2f train ...`, `v2f bench ...`, `v2f eval ...`,
+`v2f dataset ...`, `v2f serve ...`). Human-readable output goes to stderr, `--json` output to
+stdout as one object. Known errors (`V2FError`) print one line and exit with status 2; anything
+else shows its traceback.
 """
 
 from __future__ import annotations
@@ -15,13 +17,35 @@ from cli import sim
 from v2f.errors import V2FError
 
 COMMAND_MODULES = (sim,)
+GROUPS = {
+    "train": "train a model (policy, pointer)",
+    "bench": "benchmark a component and print its figures",
+    "eval": "evaluate a component in simulation",
+    "dataset": "inspect, validate, view and import demonstration datasets",
+    "serve": "serve a component over HTTP",
+}
+
+
+class CommandGroups:
+    """Shared command groups, created when the first module joins one (so --help lists no empty ones)."""
+
+    def __init__(self, commands: argparse._SubParsersAction) -> None:
+        self._commands = commands
+        self._groups: dict[str, argparse._SubParsersAction] = {}
+
+    def __getitem__(self, name: str) -> argparse._SubParsersAction:
+        if name not in self._groups:
+            group = self._commands.add_parser(name, help=GROUPS[name])
+            self._groups[name] = group.add_subparsers(dest=f"{name}_command", required=True)
+        return self._groups[name]
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="v2f", description="Vision-to-Force handover for contact-rich manipulation.")
     commands = parser.add_subparsers(dest="command", required=True)
+    groups = CommandGroups(commands)
     for module in COMMAND_MODULES:
-        module.register(commands)
+        module.register(commands, groups)
     return parser
 
 

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from cli.output import print_json
+
+if TYPE_CHECKING:
+    from cli.main import CommandGroups
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -30,7 +34,7 @@ def _check(args: argparse.Namespace) -> int:
     return 0 if not failures else 1
 
 
-def register(commands: argparse._SubParsersAction) -> None:
+def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:
     sim = commands.add_parser("sim", help="the embedded MuJoCo simulation of the xArm6")
     sim_commands = sim.add_subparsers(dest="sim_command", required=True)
     check = sim_commands.add_parser(
