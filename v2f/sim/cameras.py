@@ -99,6 +99,31 @@ class CameraRig:
         rgb = np.flipud(self._rgb).copy()  # OpenGL rows start at the bottom
         return rgb, (self._metric_depth(np.flipud(self._zbuffer)) if depth else None)
 
+    def segmentation(self, data: mujoco.MjData, name: str) -> np.ndarray:
+        """Geom id seen at each pixel (H, W) int32, -1 for background."""
+        self._camera.fixedcamid = self.model.camera(name).id
+        mujoco.mjv_updateScene(
+            self.model, data, self._options, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene
+        )
+        flags = self._scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        try:
+            self._gl.make_current()
+            context = self._contexts[0]  # ids must not be blended across samples
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, context)
+            mujoco.mjr_render(self._rect, self._scene, context)
+            mujoco.mjr_readPixels(self._rgb, None, self._rect, context)
+        finally:
+            flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
+        colour = np.flipud(self._rgb).astype(np.int64)
+        segment = colour[..., 0] + (colour[..., 1] << 8) + (colour[..., 2] << 16)  # scene geom index + 1
+        geom_of_segment = np.full(self._scene.ngeom + 1, -1, np.int32)
+        for index in range(self._scene.ngeom):
+            scene_geom = self._scene.geoms[index]
+            if scene_geom.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                geom_of_segment[scene_geom.segid + 1] = scene_geom.objid
+        return geom_of_segment[np.clip(segment, 0, self._scene.ngeom)]
+
     def _metric_depth(self, zbuffer: np.ndarray) -> np.ndarray:
         # MuJoCo renders with reversed Z (1 at the near plane, 0 at infinity-ish far plane), the
         # same mapping that mujoco.Renderer undoes.

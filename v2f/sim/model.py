@@ -60,6 +60,7 @@ class SceneObject:
     quaternion: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.6, 1.0)
     friction: float = 0.8
+    collide: bool = True  # False: visual only (marks, stems)
 
 
 @dataclass(frozen=True)
@@ -154,8 +155,8 @@ def add_scene_object(body: mujoco.MjsBody, obj: SceneObject) -> mujoco.MjsGeom:
         quat=list(obj.quaternion),
         rgba=list(obj.rgba),
         friction=[obj.friction, 0.02, 0.001],
-        contype=SCENE_CONTYPE,
-        conaffinity=SCENE_CONAFFINITY,
+        contype=SCENE_CONTYPE if obj.collide else 0,
+        conaffinity=SCENE_CONAFFINITY if obj.collide else 0,
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import mujoco
@@ -33,6 +34,9 @@ class SimConfig:
     home_joints: tuple[float, ...] = HOME_JOINTS
     home_jitter_rad: float = 0.0  # uniform joint noise at reset, seeded
     render: bool = True  # False skips the cameras (fast physics-only runs)
+    # Adds what primitives cannot express (sprung parts, tool variants) to the world before it
+    # is compiled; tasks use it.
+    scene_hook: Callable[[mujoco.MjSpec], None] | None = None
 
     def with_tool(self, tool: str) -> SimConfig:
         return replace(self, world=replace(self.world, tool=tool))
@@ -51,6 +55,8 @@ class SimRobot:
         self.substeps = int(round(substeps))
         self.control_hz = config.control_hz
         self.spec = build_world_spec(config.world)
+        if config.scene_hook is not None:
+            config.scene_hook(self.spec)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
 

@@ -1,0 +1,155 @@
+"""What a contact-rich task is: a seeded scene, an instruction, a success criterion, a force statistic.
+
+A `Task` samples a `TaskInstance` (layout, physical parameters, instruction) from a seed, a
+spatial region and a physical variant; the instance builds its world and a `Monitor` that
+watches the ground truth while an episode runs. Experts and policies only see the robot.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from v2f.errors import ConfigError
+from v2f.sim.model import SceneObject, WorldConfig
+
+Region = Literal["train", "ood"]
+Variant = Literal["seen", "unseen"]
+REGION_NAMES: tuple[str, ...] = ("train", "ood")
+VARIANT_NAMES: tuple[str, ...] = ("seen", "unseen")
+
+
+@dataclass(frozen=True)
+class WorkspaceRegion:
+    """An axis-aligned patch of the table (base frame) where targets are placed."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+
+    def sample(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
+        return np.array(
+            [rng.uniform(self.x[0] + margin, self.x[1] - margin), rng.uniform(self.y[0] + margin, self.y[1] - margin)]
+        )
+
+    def contains(self, xy: np.ndarray) -> bool:
+        return bool(self.x[0] <= xy[0] <= self.x[1] and self.y[0] <= xy[1] <= self.y[1])
+
+
+# Two disjoint halves of the reachable table, both fully in the fixed camera's view: the right
+# half (seen from the robot, y < 0) for training, the left half for spatial OOD tests.
+REGIONS: dict[str, WorkspaceRegion] = {
+    "train": WorkspaceRegion(x=(0.34, 0.56), y=(-0.30, -0.05)),
+    "ood": WorkspaceRegion(x=(0.34, 0.56), y=(0.05, 0.30)),
+}
+
+# Distractors may stand anywhere on the reachable, visible part of the table.
+TABLE_WORKSPACE = WorkspaceRegion(x=(0.30, 0.62), y=(-0.38, 0.38))
+
+COLOURS: dict[str, tuple[float, float, float, float]] = {
+    "red": (0.85, 0.15, 0.12, 1.0),
+    "green": (0.15, 0.65, 0.2, 1.0),
+    "blue": (0.15, 0.3, 0.85, 1.0),
+    "yellow": (0.92, 0.8, 0.1, 1.0),
+    "purple": (0.55, 0.2, 0.7, 1.0),
+    "orange": (0.95, 0.5, 0.1, 1.0),
+}
+
+
+@dataclass(frozen=True)
+class TaskInstance:
+    """One sampled episode setup. Everything an expert may know is here (ground truth)."""
+
+    task: str
+    tool: str
+    seed: int
+    region: str
+    variant: str
+    instruction: str
+    target_colour: str
+    physical: dict[str, float]  # the sampled physical parameters, flat
+    objects: tuple[SceneObject, ...]  # static primitives, distractors included
+    keypoint: np.ndarray  # (3,) contact keypoint on the target's surface, base frame
+    normal: np.ndarray  # (3,) unit, out of the target surface at the keypoint
+    tool_yaw: float  # rotation (rad) of the tool about the approach axis the task wants
+    target_geoms: tuple[str, ...]  # geoms whose pixels form the target mask
+    layout: dict[str, np.ndarray] = field(default_factory=dict)  # task-specific geometry
+
+    def world(self) -> WorldConfig:
+        return WorldConfig(tool=self.tool, objects=self.objects)
+
+
+class Monitor(ABC):
+    """Watches one episode's ground truth at every control step and judges success."""
+
+    def __init__(self, model: mujoco.MjModel, instance: TaskInstance) -> None:
+        self.model, self.instance = model, instance
+
+    @abstractmethod
+    def update(self, data: mujoco.MjData, wrench_tcp: np.ndarray) -> None: ...
+
+    @abstractmethod
+    def success(self) -> bool: ...
+
+    def summary(self) -> dict[str, float]:
+        """Task-specific figures for logs (cleaned fraction, insertion depth, ...)."""
+        return {}
+
+
+class Task(ABC):
+    """A task family; `sample` is deterministic in (seed, region, variant)."""
+
+    name: str
+    tool: str
+    force_statistic: Literal["peak", "mean"]
+    force_limit_n: float  # the safety limit: a policy that exceeds it has failed
+    instructions: tuple[str, ...]  # templates with {colour}
+
+    def sample(self, seed: int, region: str = "train", variant: str = "seen") -> TaskInstance:
+        if region not in REGIONS:
+            raise ConfigError(f"unknown region {region!r}; use one of {', '.join(REGION_NAMES)}")
+        if variant not in VARIANT_NAMES:
+            raise ConfigError(f"unknown variant {variant!r}; use one of {', '.join(VARIANT_NAMES)}")
+        rng = np.random.default_rng([seed, REGION_NAMES.index(region), VARIANT_NAMES.index(variant), 7])
+        return self._sample(rng, seed, region, variant)
+
+    @abstractmethod
+    def _sample(self, rng: np.random.Generator, seed: int, region: str, variant: str) -> TaskInstance: ...
+
+    def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:
+        """Add what primitives cannot express (sprung parts, tool variants). Default: nothing."""
+
+    @abstractmethod
+    def monitor(self, model: mujoco.MjModel, instance: TaskInstance) -> Monitor: ...
+
+    def instruction(self, rng: np.random.Generator, colour: str) -> str:
+        return str(rng.choice(self.instructions)).format(colour=colour)
+
+
+def place_apart(
+    rng: np.random.Generator, region: WorkspaceRegion, count: int, min_distance: float, margin: float
+) -> list[np.ndarray]:
+    """The target's xy in `region`, then `count - 1` distractors anywhere on the table workspace,
+    all pairwise at least `min_distance` apart (rejection sampling)."""
+    for _ in range(200):
+        points = [region.sample(rng, margin)]
+        for _ in range(count * 100):
+            if len(points) == count:
+                return points
+            candidate = TABLE_WORKSPACE.sample(rng, margin)
+            if all(np.linalg.norm(candidate - p) >= min_distance for p in points):
+                points.append(candidate)
+        if len(points) == count:
+            return points
+    raise ConfigError(f"cannot place {count} objects {min_distance} m apart around {region}; use fewer distractors")
+
+
+def pick_colours(rng: np.random.Generator, count: int) -> list[str]:
+    return [str(c) for c in rng.choice(list(COLOURS), size=count, replace=False)]
+
+
+def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))

@@ -1,0 +1,180 @@
+"""Building blocks of the scripted, force-aware experts: smooth moves, contact search, force holding.
+
+An expert is a generator script: it yields a `Command` each control step and receives the next
+`Observation`, so each task's expert reads top to bottom as the procedure it is (approach,
+touch, regulate, release). The approach ends at a pre-contact pose perturbed by a seeded offset
+the size of a pointing error, so demonstrations teach recovery from an imperfect handover.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Generator
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from v2f.geometry import Pose, quat_from_matrix
+from v2f.robot import Observation
+from v2f.sim.tasks.base import TaskInstance
+
+
+@dataclass(frozen=True)
+class Command:
+    target: Pose  # tcp target, base frame
+    gripper: float = 0.0  # 0 open .. 1 closed
+
+
+Script = Generator[Command, Observation, None]
+
+CONTROL_DT = 1.0 / 30.0
+STIFFNESS_N_PER_M = 2000.0  # the impedance controller's default translational stiffness
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    handover_offset_std_m: float = 0.003  # tangential, per axis: a pointing model's error
+    handover_offset_max_m: float = 0.008
+    standoff_m: float = 0.035  # pre-contact distance above the keypoint along the normal
+    transit_speed_m_s: float = 0.25
+    approach_speed_m_s: float = 0.12
+
+
+def tool_orientation(normal: np.ndarray, yaw: float) -> np.ndarray:
+    """Quaternion of a tcp whose z axis points into the surface (along -normal), turned by `yaw`."""
+    z = -np.asarray(normal, float) / np.linalg.norm(normal)
+    reference = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = reference - z * (reference @ z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    c, s = np.cos(yaw), np.sin(yaw)
+    x, y = c * x + s * y, -s * x + c * y
+    return quat_from_matrix(np.stack([x, y, z], axis=1))
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
+    if q0 @ q1 < 0:
+        q1 = -q1
+    delta = np.empty(4)
+    mujoco.mju_negQuat(delta, q0)
+    mujoco.mju_mulQuat(delta, delta, q1)
+    if delta[0] < 0:
+        delta = -delta
+    vel = np.empty(3)
+    mujoco.mju_quat2Vel(vel, delta, 1.0)
+    step = np.empty(4)
+    mujoco.mju_axisAngle2Quat(step, vel / max(np.linalg.norm(vel), 1e-12), np.linalg.norm(vel) * s)
+    out = np.empty(4)
+    mujoco.mju_mulQuat(out, q0, step)
+    return out / np.linalg.norm(out)
+
+
+def min_jerk(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s**3 * (10 - 15 * s + 6 * s * s)
+
+
+def move(start: Pose, goal: Pose, speed: float, gripper: float = 0.0, min_time: float = 0.3) -> Script:
+    """Min-jerk straight-line move; the peak speed of a min-jerk profile is 1.875x its mean."""
+    distance = float(np.linalg.norm(goal.position - start.position))
+    duration = max(min_time, 1.875 * distance / speed)
+    steps = max(1, int(np.ceil(duration / CONTROL_DT)))
+    for k in range(1, steps + 1):
+        s = min_jerk(k / steps)
+        yield Command(
+            Pose(start.position + s * (goal.position - start.position), _slerp(start.quaternion, goal.quaternion, s)),
+            gripper,
+        )
+
+
+def hold(target: Pose, steps: int, gripper: float = 0.0) -> Script:
+    for _ in range(steps):
+        yield Command(target, gripper)
+
+
+def normal_force(obs: Observation, normal: np.ndarray) -> float:
+    """Force (N) the surface exerts along its outward `normal`: positive when pressing on it."""
+    return float((obs.tcp_pose.rotation @ obs.wrench_tcp[:3]) @ normal)
+
+
+class Expert:
+    """Runs a task's script; records where the approach ended (the handover step)."""
+
+    def __init__(self, instance: TaskInstance, rng: np.random.Generator, config: ExpertConfig | None = None) -> None:
+        self.instance, self.rng, self.config = instance, rng, config or ExpertConfig()
+        self.handover_step: int | None = None
+        self.done = False
+        self.step_index = 0
+        self._script: Script | None = None
+        self._last: Command | None = None
+
+    def act(self, obs: Observation) -> Command:
+        if self._script is None:
+            self._script = self.script(obs)
+            command = next(self._script)
+        else:
+            try:
+                command = self._script.send(obs)
+            except StopIteration:
+                self.done = True
+                command = self._last
+        self._last = command
+        self.step_index += 1
+        return command
+
+    def script(self, obs: Observation) -> Script:
+        raise NotImplementedError
+
+    # -- shared phases ---------------------------------------------------------------------------
+
+    def pre_contact_pose(self) -> Pose:
+        inst, cfg = self.instance, self.config
+        normal = inst.normal / np.linalg.norm(inst.normal)
+        tangent_a = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
+        tangent_a /= np.linalg.norm(tangent_a)
+        tangent_b = np.cross(normal, tangent_a)
+        offset = np.clip(self.rng.normal(0.0, cfg.handover_offset_std_m, 2), -cfg.handover_offset_max_m,
+                         cfg.handover_offset_max_m)
+        position = inst.keypoint + normal * cfg.standoff_m + offset[0] * tangent_a + offset[1] * tangent_b
+        return Pose(position, tool_orientation(normal, inst.tool_yaw))
+
+    def approach(self, obs: Observation, gripper: float = 0.0, clearance_m: float = 0.10) -> Script:
+        """Up, across above everything, down to the perturbed pre-contact pose, settle: handover."""
+        cfg = self.config
+        goal = self.pre_contact_pose()
+        top = max([o.position[2] + (o.size[2] if len(o.size) > 2 else o.size[-1]) for o in self.instance.objects]
+                  + [self.instance.keypoint[2]])
+        safe_z = max(obs.tcp_pose.position[2], goal.position[2], top + clearance_m)
+        start = obs.tcp_pose
+        lifted = Pose(np.array([*start.position[:2], safe_z]), start.quaternion)
+        above = Pose(np.array([*goal.position[:2], max(safe_z, goal.position[2])]), goal.quaternion)
+        yield from move(start, lifted, cfg.transit_speed_m_s, gripper)
+        yield from move(lifted, above, cfg.transit_speed_m_s, gripper, min_time=0.8)
+        yield from move(above, goal, cfg.approach_speed_m_s, gripper)
+        obs = yield Command(goal, gripper)
+        for _ in range(60):  # settle: the handover criterion is positional and needs rest
+            if np.linalg.norm(obs.tcp_velocity[:3]) < 0.005 and np.linalg.norm(obs.tcp_pose.position - goal.position) < 0.002:
+                break
+            obs = yield Command(goal, gripper)
+        self.handover_step = self.step_index
+        return goal
+
+    def descend_until_contact(
+        self, start: Pose, normal: np.ndarray, speed: float, threshold_n: float, max_travel_m: float,
+        gripper: float = 0.0,
+    ) -> Generator[Command, Observation, tuple[Pose, bool]]:
+        """Move the target along -normal until the normal force exceeds `threshold_n`.
+
+        Returns the measured tcp pose where contact was felt (the target leads the tool by a few
+        millimetres while moving) and whether it was felt at all.
+        """
+        step = speed * CONTROL_DT
+        target = start
+        travelled = 0.0
+        while travelled < max_travel_m:
+            target = Pose(target.position - normal * step, target.quaternion)
+            travelled += step
+            obs = yield Command(target, gripper)
+            if normal_force(obs, normal) > threshold_n:
+                return Pose(obs.tcp_pose.position.copy(), target.quaternion), True
+        return target, False
