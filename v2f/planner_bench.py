@@ -1,0 +1,197 @@
+"""`v2f bench planner`: plan approach motions to seeded random targets and execute them in MuJoCo.
+
+Targets are tcp poses over the table, tool pointing down (tilted up to 30 degrees): half of them
+at a standoff above the top of a scene object (the approach the handover makes, with that object
+named as the planner's target), half anywhere in the free space above the table. A target counts
+as reachable when a collision-free IK solution exists (found with many more seeds than the
+planner gets, from an independent generator); only reachable targets are kept.
+
+The simulated arm goes from wherever the previous motion left it (the measured joints) to each
+target, following the planned trajectory with its joint controller at 30 Hz, then holds the goal
+for half a second. Any contact between a robot geom and a scene geom during that time is an
+unintended contact: an independent check of the planner's collision model.
+
+The obstacles are `benchmark_objects()`: a representative tabletop (boxes, cylinders, a bottle,
+a socket block, a vase). Swap that function for the task scenes' objects once those settle.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from planner import IkConfig, MotionPlanner, PlannerConfig, PlannerError, limit_ratios, solve_ik
+from v2f.planning import motion_planner
+from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS
+from v2f.sim.model import SceneObject, WorldConfig
+from v2f.sim.robot import SimConfig, SimRobot
+
+STANDOFF_M = (0.02, 0.06)  # tcp height above an object's top, for object approaches
+FREE_SPACE = {"x": (0.25, 0.65), "y": (-0.40, 0.40), "z": (0.03, 0.35)}  # tcp box for free-space targets
+MAX_TILT_RAD = np.radians(30.0)
+SETTLE_STEPS = 15  # control steps holding the goal after the trajectory ends
+
+
+def benchmark_objects() -> tuple[SceneObject, ...]:
+    """A representative tabletop in front of the robot (stand-in for the task scenes' obstacles)."""
+    return (
+        SceneObject("box_tall", "box", (0.04, 0.05, 0.09), (0.46, 0.24, 0.09), rgba=(0.2, 0.5, 0.8, 1)),
+        SceneObject("box_flat", "box", (0.09, 0.06, 0.02), (0.56, -0.02, 0.02), rgba=(0.9, 0.9, 0.9, 1)),
+        SceneObject("cylinder", "cylinder", (0.04, 0.07), (0.36, -0.26, 0.07), rgba=(0.8, 0.3, 0.2, 1)),
+        SceneObject("bottle", "cylinder", (0.033, 0.12), (0.62, 0.16, 0.12), rgba=(0.2, 0.7, 0.4, 1)),
+        SceneObject("socket", "box", (0.045, 0.06, 0.04), (0.38, 0.06, 0.04), rgba=(0.95, 0.95, 0.9, 1)),
+        SceneObject("vase", "capsule", (0.05, 0.08), (0.60, -0.24, 0.13), rgba=(0.6, 0.4, 0.7, 1)),
+    )
+
+
+@dataclass(frozen=True)
+class ApproachTarget:
+    tcp_pose: np.ndarray  # (4, 4) base frame
+    target_object: str | None  # the object approached, or None for a free-space target
+
+
+@dataclass(frozen=True)
+class PlannerBenchReport:
+    n: int
+    success_rate: float
+    median_ms: float
+    p95_ms: float
+    mean_duration_s: float
+    max_limit_ratio: float
+    unintended_contacts: int
+    failures: dict[str, int]  # error class name -> count (printed, not part of the JSON figures)
+
+    def to_json(self) -> dict:
+        return {
+            "n": self.n,
+            "success_rate": self.success_rate,
+            "median_ms": self.median_ms,
+            "p95_ms": self.p95_ms,
+            "mean_duration_s": self.mean_duration_s,
+            "max_limit_ratio": self.max_limit_ratio,
+            "unintended_contacts": self.unintended_contacts,
+        }
+
+
+def sample_targets(
+    planner: MotionPlanner, objects: tuple[SceneObject, ...], n: int, rng: np.random.Generator
+) -> list[ApproachTarget]:
+    """`n` reachable approach targets (see the module notes), alternating object and free-space ones."""
+    tops = [obj for obj in objects if obj.shape in ("box", "cylinder", "capsule")]
+    search = IkConfig(max_seeds=64, extra_seeds=0)
+    targets: list[ApproachTarget] = []
+    attempts = 0
+    while len(targets) < n:
+        attempts += 1
+        if attempts > 50 * n:
+            raise RuntimeError(f"only {len(targets)} of {n} benchmark targets are reachable; check the scene layout")
+        if len(targets) % 2 == 0:
+            obj = tops[rng.integers(len(tops))]
+            top = obj.position[2] + (obj.size[2] if obj.shape == "box" else obj.size[1])
+            if obj.shape == "capsule":
+                top += obj.size[0]
+            reach = 0.6 * min(obj.size[:2]) if obj.shape == "box" else 0.5 * obj.size[0]
+            offset = rng.uniform(-reach, reach, size=2)
+            height = top + rng.uniform(*STANDOFF_M)
+            position = np.array([obj.position[0] + offset[0], obj.position[1] + offset[1], height])
+            name = obj.name
+        else:
+            position = np.array([rng.uniform(*FREE_SPACE[axis]) for axis in "xyz"])
+            name = None
+        pose = np.eye(4)
+        pose[:3, :3] = _tool_down(rng)
+        pose[:3, 3] = position
+        planner.checker.set_target([name] if name else [])
+        try:
+            found = solve_ik(planner.robot, pose, np.zeros(planner.robot.dof), rng, planner.checker.is_free, search)
+        except PlannerError:
+            continue
+        if found.joints is not None:
+            targets.append(ApproachTarget(pose, name))
+    planner.checker.set_target()
+    return targets
+
+
+def _tool_down(rng: np.random.Generator) -> np.ndarray:
+    """A rotation whose z axis (the tool axis) points down, tilted by up to MAX_TILT_RAD, any yaw."""
+    yaw, tilt, azimuth = rng.uniform(-np.pi, np.pi), rng.uniform(0, MAX_TILT_RAD), rng.uniform(-np.pi, np.pi)
+    down = np.diag([1.0, -1.0, -1.0])  # tool z along -base z
+    return _rot_z(azimuth) @ _rot_x(tilt) @ _rot_z(-azimuth) @ down @ _rot_z(yaw)
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _rot_x(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _robot_scene_contacts(model: mujoco.MjModel, data: mujoco.MjData) -> set[tuple[str, str]]:
+    pairs = set()
+    for contact in data.contact[: data.ncon]:
+        b1, b2 = model.geom_bodyid[contact.geom1], model.geom_bodyid[contact.geom2]
+        if (b1 == 0) == (b2 == 0):  # scene-scene (the world body holds the scene) or robot-robot
+            continue
+        robot_geom, scene_geom = (contact.geom2, contact.geom1) if b1 == 0 else (contact.geom1, contact.geom2)
+        pairs.add((model.geom(robot_geom).name, model.geom(scene_geom).name))
+    return pairs
+
+
+def run_planner_bench(
+    n: int = 200,
+    seed: int = 0,
+    tool: str = "pusher",
+    config: PlannerConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> PlannerBenchReport:
+    objects = benchmark_objects()
+    planner = motion_planner(tool, objects, config)
+    rng = np.random.default_rng(seed)
+    targets = sample_targets(planner, objects, n, rng)
+    world = WorldConfig(tool=tool, objects=objects)
+    robot = SimRobot(SimConfig(world=world, wrench_noise=WRENCH_NOISE_PRESETS["none"], render=False))
+    times_ms: list[float] = []
+    durations: list[float] = []
+    ratios: list[float] = []
+    failures: dict[str, int] = {}
+    contacts: set[tuple[int, str, str]] = set()
+    try:
+        for index, target in enumerate(targets):
+            start = robot.joints
+            began = time.perf_counter()
+            try:
+                plan_seed = seed * 100003 + index
+                plan = planner.plan(start, target.tcp_pose, seed=plan_seed, target_object=target.target_object)
+            except PlannerError as error:
+                times_ms.append((time.perf_counter() - began) * 1e3)
+                failures[type(error).__name__] = failures.get(type(error).__name__, 0) + 1
+                continue
+            times_ms.append((time.perf_counter() - began) * 1e3)
+            durations.append(plan.trajectory.duration_s)
+            ratios.append(max(limit_ratios(plan.timed).values()))
+            for q in [*plan.trajectory.positions[1:], *[plan.trajectory.positions[-1]] * SETTLE_STEPS]:
+                robot.command_joints(q)
+                robot.step()
+                contacts |= {(index, *pair) for pair in _robot_scene_contacts(robot.model, robot.data)}
+            if progress:
+                progress(index + 1, len(targets))
+    finally:
+        robot.close()
+    successes = len(durations)
+    return PlannerBenchReport(
+        n=len(targets),
+        success_rate=successes / len(targets),
+        median_ms=float(np.median(times_ms)),
+        p95_ms=float(np.percentile(times_ms, 95)),
+        mean_duration_s=float(np.mean(durations)) if durations else 0.0,
+        max_limit_ratio=float(max(ratios)) if ratios else 0.0,
+        unintended_contacts=len(contacts),
+        failures=failures,
+    )
