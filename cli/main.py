@@ -13,10 +13,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from cli import sim
+from cli import plan, sim
 from v2f.errors import V2FError
 
-COMMAND_MODULES = (sim,)
+COMMAND_MODULES = (sim, plan)
 GROUPS = {
     "train": "train a model (policy, pointer)",
     "bench": "benchmark a component and print its figures",

@@ -11,6 +11,9 @@ target, following the planned trajectory with its joint controller at 30 Hz, the
 for half a second. Any contact between a robot geom and a scene geom during that time is an
 unintended contact: an independent check of the planner's collision model.
 
+Then come requests that must fail, each within a second and with the error that names the
+problem: targets out of reach, targets inside an object, and starts in collision.
+
 The obstacles are `benchmark_objects()`: a representative tabletop (boxes, cylinders, a bottle,
 a socket block, a vase). Swap that function for the task scenes' objects once those settle.
 """
@@ -24,7 +27,17 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from planner import IkConfig, MotionPlanner, PlannerConfig, PlannerError, limit_ratios, solve_ik
+from planner import (
+    IkConfig,
+    MotionPlanner,
+    PlannerConfig,
+    PlannerError,
+    StartInCollisionError,
+    TargetInCollisionError,
+    UnreachableTargetError,
+    limit_ratios,
+    solve_ik,
+)
 from v2f.planning import motion_planner
 from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS
 from v2f.sim.model import SceneObject, WorldConfig
@@ -34,6 +47,16 @@ STANDOFF_M = (0.02, 0.06)  # tcp height above an object's top, for object approa
 FREE_SPACE = {"x": (0.25, 0.65), "y": (-0.40, 0.40), "z": (0.03, 0.35)}  # tcp box for free-space targets
 MAX_TILT_RAD = np.radians(30.0)
 SETTLE_STEPS = 15  # control steps holding the goal after the trajectory ends
+
+# What "passing" means for each figure (issue 4's acceptance criteria).
+THRESHOLDS = {
+    "success_rate": (">=", 0.99),
+    "median_ms": ("<=", 50.0),
+    "max_limit_ratio": ("<=", 1.0),
+    "unintended_contacts": ("<=", 0),
+}
+IMPOSSIBLE_MAX_MS = 1000.0  # an unreachable or colliding request must fail this fast
+IMPOSSIBLE_PER_KIND = 10
 
 
 def benchmark_objects() -> tuple[SceneObject, ...]:
@@ -64,6 +87,22 @@ class PlannerBenchReport:
     max_limit_ratio: float
     unintended_contacts: int
     failures: dict[str, int]  # error class name -> count (printed, not part of the JSON figures)
+    # Impossible requests: kind -> (slowest failure in ms, how many raised the wrong error or none)
+    impossible: dict[str, tuple[float, int]]
+
+    def unmet(self) -> list[str]:
+        """The acceptance criteria this run misses, as 'key = value (needs op bound)'."""
+        missed = []
+        for key, (op, bound) in THRESHOLDS.items():
+            value = getattr(self, key)
+            if not (value <= bound if op == "<=" else value >= bound):
+                missed.append(f"{key} = {value:.4g} (needs {op} {bound:g})")
+        for kind, (slowest_ms, wrong) in self.impossible.items():
+            if slowest_ms > IMPOSSIBLE_MAX_MS:
+                missed.append(f"{kind}: slowest failure took {slowest_ms:.0f} ms (needs <= {IMPOSSIBLE_MAX_MS:g})")
+            if wrong:
+                missed.append(f"{kind}: {wrong} request(s) did not fail with the error naming the problem")
+        return missed
 
     def to_json(self) -> dict:
         return {
@@ -133,6 +172,52 @@ def _rot_x(angle: float) -> np.ndarray:
     return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
 
 
+def impossible_requests(
+    planner: MotionPlanner, objects: tuple[SceneObject, ...], start: np.ndarray, rng: np.random.Generator
+) -> dict[str, list[tuple[np.ndarray, np.ndarray, type[PlannerError]]]]:
+    """Seeded requests that must fail: (start joints, target tcp pose, the error expected), by kind."""
+    robot, checker = planner.robot, planner.checker
+    requests: dict[str, list] = {"unreachable_target": [], "target_in_collision": [], "start_in_collision": []}
+    for _ in range(IMPOSSIBLE_PER_KIND):
+        pose = np.eye(4)
+        pose[:3, :3] = _tool_down(rng)
+        azimuth, distance = rng.uniform(-1.2, 1.2), rng.uniform(1.0, 1.4)  # the arm reaches ~0.8 m
+        pose[:3, 3] = [distance * np.cos(azimuth), distance * np.sin(azimuth), rng.uniform(0.05, 0.4)]
+        requests["unreachable_target"].append((start, pose, UnreachableTargetError))
+    for k in range(IMPOSSIBLE_PER_KIND):
+        obj = objects[k % len(objects)]
+        pose = np.eye(4)
+        pose[:3, :3] = _tool_down(rng)
+        pose[:3, 3] = obj.position  # the tcp inside the object
+        requests["target_in_collision"].append((start, pose, TargetInCollisionError))
+    reachable = robot.frame_pose(start)
+    checker.set_target([obstacle.name for obstacle in checker.obstacles])  # only real contact, not margins
+    while len(requests["start_in_collision"]) < IMPOSSIBLE_PER_KIND:
+        q = rng.uniform(robot.limits.lower, robot.limits.upper)
+        if not checker.is_free(q):
+            requests["start_in_collision"].append((q, reachable, StartInCollisionError))
+    checker.set_target()
+    return requests
+
+
+def _time_impossible(planner: MotionPlanner, requests: dict[str, list]) -> dict[str, tuple[float, int]]:
+    results = {}
+    for kind, cases in requests.items():
+        slowest, wrong = 0.0, 0
+        for index, (start, pose, expected) in enumerate(cases):
+            began = time.perf_counter()
+            try:
+                planner.plan(start, pose, seed=index)
+                wrong += 1
+            except expected:
+                pass
+            except PlannerError:
+                wrong += 1
+            slowest = max(slowest, (time.perf_counter() - began) * 1e3)
+        results[kind] = (slowest, wrong)
+    return results
+
+
 def _robot_scene_contacts(model: mujoco.MjModel, data: mujoco.MjData) -> set[tuple[str, str]]:
     pairs = set()
     for contact in data.contact[: data.ncon]:
@@ -184,6 +269,8 @@ def run_planner_bench(
                 progress(index + 1, len(targets))
     finally:
         robot.close()
+    home = np.array(SimConfig().home_joints)
+    impossible = _time_impossible(planner, impossible_requests(planner, objects, home, rng))
     successes = len(durations)
     return PlannerBenchReport(
         n=len(targets),
@@ -194,4 +281,5 @@ def run_planner_bench(
         max_limit_ratio=float(max(ratios)) if ratios else 0.0,
         unintended_contacts=len(contacts),
         failures=failures,
+        impossible=impossible,
     )

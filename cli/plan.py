@@ -1,0 +1,137 @@
+"""`v2f plan` (one approach motion from the command line, logged to Rerun) and `v2f bench planner`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from cli.output import print_json
+
+if TYPE_CHECKING:
+    from cli.main import CommandGroups
+
+DOWN = (0.0, 1.0, 0.0, 0.0)  # w-first quaternion: tool z axis along -z of the base (pointing at the table)
+
+
+def _planner_config(args: argparse.Namespace):
+    from dataclasses import replace
+
+    from planner import PRESETS, PlannerError
+
+    if args.preset not in PRESETS:
+        raise PlannerError(f"unknown planner preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
+    config = PRESETS[args.preset]
+    return replace(config, path=replace(config.path, planner=args.planner, time_budget_s=args.time_budget))
+
+
+def _plan(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from planner import PlannerError, limit_ratios
+    from v2f.geometry import Pose
+    from v2f.plan_log import log_plan
+    from v2f.planner_bench import benchmark_objects
+    from v2f.planning import motion_planner
+    from v2f.sim.robot import HOME_JOINTS
+
+    objects = benchmark_objects() if args.scene == "bench" else ()
+    target = Pose(np.array(args.target), np.array(args.quat) / np.linalg.norm(args.quat)).as_matrix()
+    start = np.array(args.start if args.start is not None else HOME_JOINTS)
+    try:
+        planner = motion_planner(args.tool, objects, _planner_config(args))
+        plan = planner.plan(start, target, seed=args.seed, target_object=args.target_object)
+    except PlannerError as error:
+        print(f"v2f: error: {error}", file=sys.stderr)
+        return 2
+    rrd = log_plan(args.rrd, planner, plan, target) if args.rrd else None
+    figures = {
+        "ik_ms": plan.timings.ik_ms,
+        "path_ms": plan.timings.path_ms,
+        "trajectory_ms": plan.timings.trajectory_ms,
+        "total_ms": plan.timings.total_ms,
+        "waypoints": len(plan.waypoints),
+        "duration_s": plan.trajectory.duration_s,
+        "goal_joints": plan.goal.tolist(),
+        "goal_position_error_m": plan.goal_error[0],
+        "goal_orientation_error_rad": plan.goal_error[1],
+        "max_limit_ratio": max(limit_ratios(plan.timed).values()),
+        "rrd": str(rrd) if rrd else None,
+    }
+    if args.json:
+        print_json(figures)
+    else:
+        for key, value in figures.items():
+            print(f"{key:28s} {value}", file=sys.stderr)
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from planner import PlannerError
+    from v2f.planner_bench import THRESHOLDS, run_planner_bench
+
+    bar = tqdm(total=args.n, desc="bench planner", file=sys.stderr, disable=None)
+
+    def progress(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+
+    try:
+        report = run_planner_bench(args.n, args.seed, args.tool, _planner_config(args), progress)
+    except PlannerError as error:
+        print(f"v2f: error: {error}", file=sys.stderr)
+        return 2
+    finally:
+        bar.close()
+    figures = report.to_json()
+    if args.json:
+        print_json(figures)
+    else:
+        for key, value in figures.items():
+            bound = THRESHOLDS.get(key)
+            target = f"  (target {bound[0]} {bound[1]:g})" if bound else ""
+            print(f"{key:22s} {value:12.6g}{target}", file=sys.stderr)
+    for reason, count in sorted(report.failures.items()):
+        print(f"failed plans: {count} x {reason}", file=sys.stderr)
+    for kind, (slowest_ms, wrong) in report.impossible.items():
+        print(f"impossible {kind:20s} slowest failure {slowest_ms:7.1f} ms, wrong error: {wrong}", file=sys.stderr)
+    unmet = report.unmet()
+    for line in unmet:
+        print(f"FAIL {line}", file=sys.stderr)
+    if not unmet:
+        print("planner benchmark meets every target", file=sys.stderr)
+    return 0 if not unmet else 1
+
+
+def _add_planner_options(parser: argparse.ArgumentParser) -> None:
+    # Names are checked where they are used (planner.PRESETS, planner.PLANNERS, v2f.sim.model.TOOLS),
+    # so that building the parser imports neither OMPL nor MuJoCo.
+    parser.add_argument("--tool", default="pusher", help="pusher | eraser | gripper (default: %(default)s)")
+    parser.add_argument("--preset", default="default", help="planner margins: default | careful")
+    parser.add_argument("--planner", default="RRTConnect", help="OMPL planner: RRTConnect, RRT, RRTstar, PRM, ...")
+    parser.add_argument("--time-budget", type=float, default=1.0, help="OMPL search budget, seconds")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
+
+
+def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:
+    plan = commands.add_parser("plan", help="plan one collision-free approach motion and log it to Rerun")
+    plan.add_argument("--target", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"), help="tcp position, m")
+    plan.add_argument(
+        "--quat", type=float, nargs=4, default=DOWN, metavar=("W", "X", "Y", "Z"), help="tcp orientation, w first"
+    )
+    plan.add_argument("--start", type=float, nargs=6, metavar="Q", help="start joints, rad (default: home)")
+    plan.add_argument("--scene", choices=("bench", "empty"), default="bench", help="benchmark tabletop or table only")
+    plan.add_argument("--target-object", help="the scene object being approached (gets the target margin)")
+    plan.add_argument("--rrd", type=Path, help="write the plan to this Rerun recording (.rrd)")
+    _add_planner_options(plan)
+    plan.set_defaults(handler=_plan)
+
+    bench = groups["bench"].add_parser(
+        "planner", help="IK + OMPL + Ruckig on seeded approach targets, executed in MuJoCo (issue 4 figures)"
+    )
+    bench.add_argument("--n", type=int, default=200, help="number of reachable targets")
+    _add_planner_options(bench)
+    bench.set_defaults(handler=_bench)
