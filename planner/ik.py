@@ -25,7 +25,7 @@ class IkConfig:
     position_tolerance_m: float = 1e-4
     orientation_tolerance_rad: float = 1e-3
     max_iterations: int = 150  # per seed
-    max_seeds: int = 32  # including the current configuration; all are tried before a target is unreachable
+    max_seeds: int = 128  # including the current configuration; all are tried before a target is unreachable
     extra_seeds: int = 3  # seeds tried after the first collision-free solution, looking for a nearer one
     damping: float = 1e-4  # Levenberg-Marquardt damping: damping + error_damping * |error|^2
     error_damping: float = 0.1
@@ -120,6 +120,12 @@ def _descend(
         jacobian = pin.Jlog6(target.actInv(current)) @ jacobian  # d error / dq, up to sign
         damping = config.damping + config.error_damping * float(error @ error)
         step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping * eye, error)
+        # Joints pressed against a limit cannot help: solve again without them, so the others do the work
+        # instead of the step being clipped away.
+        blocked = ((q <= lower) & (step < 0)) | ((q >= upper) & (step > 0))
+        if blocked.any():
+            jacobian[:, blocked] = 0.0
+            step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping * eye, error)
         largest = np.abs(step).max()
         if largest > config.max_step_rad:
             step *= config.max_step_rad / largest

@@ -34,7 +34,7 @@ class Obstacle:
             raise PlannerError(
                 f"obstacle {self.name!r}: a {self.shape} needs {needed} positive half-size(s), got {self.size}"
             )
-        if abs(np.linalg.norm(self.quaternion) - 1.0) > 1e-6:
+        if abs(np.linalg.norm(self.quaternion) - 1.0) > 1e-3:
             raise PlannerError(f"obstacle {self.name!r}: quaternion {self.quaternion} is not unit length (w, x, y, z)")
 
     def collision_geometry(self) -> coal.CollisionGeometry:
@@ -48,5 +48,5 @@ class Obstacle:
         return coal.Sphere(s[0])
 
     def placement(self) -> pin.SE3:
-        w, x, y, z = self.quaternion
+        w, x, y, z = np.asarray(self.quaternion, dtype=float) / np.linalg.norm(self.quaternion)
         return pin.SE3(pin.Quaternion(w, x, y, z).matrix(), np.asarray(self.position, dtype=float))

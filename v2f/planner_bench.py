@@ -121,7 +121,7 @@ def sample_targets(
 ) -> list[ApproachTarget]:
     """`n` reachable approach targets (see the module notes), alternating object and free-space ones."""
     tops = [obj for obj in objects if obj.shape in ("box", "cylinder", "capsule")]
-    search = IkConfig(max_seeds=64, extra_seeds=0)
+    search = IkConfig(max_seeds=256, extra_seeds=0)
     targets: list[ApproachTarget] = []
     attempts = 0
     while len(targets) < n:
@@ -184,11 +184,15 @@ def impossible_requests(
         azimuth, distance = rng.uniform(-1.2, 1.2), rng.uniform(1.0, 1.4)  # the arm reaches ~0.8 m
         pose[:3, 3] = [distance * np.cos(azimuth), distance * np.sin(azimuth), rng.uniform(0.05, 0.4)]
         requests["unreachable_target"].append((start, pose, UnreachableTargetError))
-    for k in range(IMPOSSIBLE_PER_KIND):
-        obj = objects[k % len(objects)]
+    while len(requests["target_in_collision"]) < IMPOSSIBLE_PER_KIND:
+        obj = objects[len(requests["target_in_collision"]) % len(objects)]
         pose = np.eye(4)
         pose[:3, :3] = _tool_down(rng)
         pose[:3, 3] = obj.position  # the tcp inside the object
+        try:  # kept only if reachable, ignoring collisions: else "out of reach" is the right answer
+            solve_ik(robot, pose, start, rng, lambda q: True, IkConfig(max_seeds=256, extra_seeds=0))
+        except UnreachableTargetError:
+            continue
         requests["target_in_collision"].append((start, pose, TargetInCollisionError))
     reachable = robot.frame_pose(start)
     checker.set_target([obstacle.name for obstacle in checker.obstacles])  # only real contact, not margins
