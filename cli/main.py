@@ -13,10 +13,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from cli import plan, sim
+from cli import plan, pointing, sim
 from v2f.errors import V2FError
 
-COMMAND_MODULES = (sim, plan)
+COMMAND_MODULES = (sim, plan, pointing)
 GROUPS = {
     "train": "train a model (policy, pointer)",
     "bench": "benchmark a component and print its figures",

@@ -1,16 +1,23 @@
-"""Pinhole projection and deprojection between base-frame points and pixels (OpenCV convention).
+"""Pinhole projection and deprojection between base-frame points and pixels (OpenCV convention),
+robust depth at a pixel and the surface normal there: from a pointed pixel to a 3D waypoint.
 
-Plain numpy on purpose: the camera arrives as K (3, 3) and the camera-to-base transform (4, 4),
-so this works the same for the simulator's cameras and a calibrated RealSense.
+The camera arrives as plain arrays, K (3, 3) and the camera-to-base transform (4, 4), so this
+works the same for the simulator's cameras and a calibrated RealSense. Depth images are metres
+along the optical axis with 0 (or NaN) where the sensor had no return.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from pointing.errors import PointingError
+from pointing.records import Pixel
 
-class DeprojectionError(ValueError):
-    """A pixel outside the image, or no valid depth where one is needed."""
+
+class DeprojectionError(PointingError):
+    """A pixel outside the image, no valid depth where one is needed, or no surface for a normal."""
 
 
 def project_points(points_base: np.ndarray, intrinsics: np.ndarray, base_from_camera: np.ndarray) -> np.ndarray:
@@ -45,3 +52,117 @@ def pixel_depth(depth: np.ndarray, u: float, v: float) -> float:
     if not (0 <= col < width and 0 <= row < height):
         raise DeprojectionError(f"pixel ({u:.1f}, {v:.1f}) is outside the {width}x{height} image")
     return float(depth[row, col])
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A pointed pixel lifted into the base frame: where to go and which way the surface faces."""
+
+    position: np.ndarray  # (3,) metres, base frame
+    normal: np.ndarray  # (3,) unit, base frame, pointing out of the surface (towards the camera side)
+    pixel: Pixel  # where it came from, original image pixels
+    depth_m: float  # the robust depth used, metres along the optical axis
+
+
+def robust_depth(depth: np.ndarray, u: float, v: float, window: int = 7, tolerance_m: float = 0.01) -> float:
+    """Depth (m) at (u, v): the median over the valid depths of the surface under the pixel.
+
+    Within a `window` x `window` patch, holes (0, NaN, inf) are ignored; the surface is the one of
+    the valid depths nearest to (u, v) (the smallest ring around it with any valid depth), and only
+    depths within `tolerance_m` (growing 1 % per metre of range) of it count, so a pixel near an
+    object's edge takes the object's depth rather than a blend with the background behind it.
+    """
+    _, _, used = _surface_patch(depth, u, v, window, tolerance_m)
+    return float(np.median(used))
+
+
+def surface_normal(
+    depth: np.ndarray,
+    u: float,
+    v: float,
+    intrinsics: np.ndarray,
+    base_from_camera: np.ndarray,
+    window: int = 11,
+    tolerance_m: float = 0.01,
+    plane_threshold_m: float = 0.002,
+) -> np.ndarray:
+    """Unit normal (3,) in the base frame of the surface at (u, v), pointing towards the camera.
+
+    The local point cloud (the patch's depths on the pixel's surface, deprojected) is fitted with
+    RANSAC planes (open3d); the plane that holds the centre point is kept, so near a box's edge the
+    normal is the face's under the pixel, not an average over two faces.
+    """
+    import open3d as o3d
+
+    rows, cols, used = _surface_patch(depth, u, v, window, tolerance_m)
+    if used.size < 6:
+        raise DeprojectionError(
+            f"only {used.size} valid depths on the surface around pixel ({u:.1f}, {v:.1f}) in a "
+            f"{window}x{window} window: too few for a surface normal; use a larger window or fill the depth"
+        )
+    rays = np.linalg.solve(intrinsics, np.stack([cols, rows, np.ones_like(cols)]).astype(float))
+    points = (rays * used).T  # camera frame
+    centre = np.linalg.solve(intrinsics, np.array([u, v, 1.0])) * float(np.median(used))
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    o3d.utility.random.seed(0)
+    threshold = plane_threshold_m * max(1.0, float(centre[2]))
+    normal = None
+    while len(cloud.points) >= 3:
+        plane, inliers = cloud.segment_plane(distance_threshold=threshold, ransac_n=3, num_iterations=200)
+        a, b, c, d = plane
+        if abs(np.dot([a, b, c], centre) + d) <= 2 * threshold or len(inliers) == len(cloud.points):
+            normal = np.array([a, b, c])
+            break
+        cloud = cloud.select_by_index(inliers, invert=True)
+    if normal is None:
+        raise DeprojectionError(f"no plane fits the surface around pixel ({u:.1f}, {v:.1f}); the depth is too noisy")
+    normal /= np.linalg.norm(normal)
+    if np.dot(normal, centre) > 0:  # face the camera (at the camera-frame origin)
+        normal = -normal
+    return base_from_camera[:3, :3] @ normal
+
+
+def deproject_waypoint(
+    pixel: Pixel,
+    depth: np.ndarray,
+    intrinsics: np.ndarray,
+    base_from_camera: np.ndarray,
+    depth_window: int = 7,
+    normal_window: int = 11,
+) -> Waypoint:
+    """The base-frame waypoint and surface normal for a pointed pixel, from a metric depth image."""
+    depth_m = robust_depth(depth, pixel.u, pixel.v, window=depth_window)
+    position = deproject_pixel(pixel.u, pixel.v, depth_m, intrinsics, base_from_camera)
+    normal = surface_normal(depth, pixel.u, pixel.v, intrinsics, base_from_camera, window=normal_window)
+    return Waypoint(position=position, normal=normal, pixel=pixel, depth_m=depth_m)
+
+
+def _surface_patch(
+    depth: np.ndarray, u: float, v: float, window: int, tolerance_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows, columns and depths of the valid pixels in the window that lie on the pixel's surface."""
+    if depth.ndim != 2:
+        raise DeprojectionError(f"depth must be an (H, W) image of metres, got shape {depth.shape}")
+    if window < 1 or window % 2 == 0:
+        raise DeprojectionError(f"depth window must be a positive odd number of pixels, got {window}")
+    height, width = depth.shape
+    if not (np.isfinite(u) and np.isfinite(v) and Pixel(u, v).inside(width, height)):
+        raise DeprojectionError(f"pixel ({u:.1f}, {v:.1f}) is outside the {width}x{height} image")
+    col = min(max(int(round(u)), 0), width - 1)
+    row = min(max(int(round(v)), 0), height - 1)
+    half = window // 2
+    top, left = max(row - half, 0), max(col - half, 0)
+    patch = np.asarray(depth[top : row + half + 1, left : col + half + 1], dtype=float)
+    valid = np.isfinite(patch) & (patch > 0)
+    if not valid.any():
+        raise DeprojectionError(
+            f"no valid depth within {half} px of pixel ({u:.1f}, {v:.1f}): a depth hole; "
+            "pick another pixel, use a larger window, or fill the depth"
+        )
+    rows, cols = np.nonzero(valid)
+    rows, cols = rows + top, cols + left
+    values = depth[rows, cols].astype(float)
+    ring = np.maximum(np.abs(rows - row), np.abs(cols - col))
+    reference = float(np.median(values[ring == ring.min()]))
+    keep = np.abs(values - reference) <= tolerance_m * (1.0 + reference)
+    return rows[keep], cols[keep], values[keep]

@@ -248,6 +248,25 @@ FORMATS: dict[str, PointFormat] = {
 }
 
 
+_PROMPT_PATTERNS = (
+    r"^Provide one or more points coordinate of objects region (?P<instruction>.*?)\. The results are presented",
+    r"^(?P<instruction>.*?) Your answer should be formatted as a list of tuples",
+    r"^Point to the target of this instruction: (?P<instruction>.*)$",
+    r"^Locate the target of this instruction and output its point coordinates in JSON format: (?P<instruction>.*)$",
+)
+
+
+def instruction_from_prompt(text: str) -> str:
+    """The instruction inside a prompt that one of the formats' `prompt` wrote, else the text
+    itself: lets a server that runs a plain pointer answer clients that speak to VLMs."""
+    text = text.strip()
+    for pattern in _PROMPT_PATTERNS:
+        match = re.match(pattern, text, re.DOTALL)
+        if match:
+            return match.group("instruction").strip().rstrip(".")
+    return text
+
+
 def get_format(name: str) -> PointFormat:
     if name not in FORMATS:
         raise PointingError(f"unknown point format {name!r}; choose one of {', '.join(FORMATS)}")

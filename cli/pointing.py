@@ -1,0 +1,338 @@
+"""`v2f annotate`, `v2f point`, `v2f train|bench|eval|serve pointer`: the pointing stage."""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib
+import json
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from cli.output import print_json
+
+if TYPE_CHECKING:
+    from cli.main import CommandGroups
+    from pointing.evaluation import PointingSample
+
+# The task-scene sampler hook. `v2f eval pointer` (without --dataset) renders fresh seeded scenes
+# of every task in both regions through this function of the task suite (issue 3):
+#     pointing_samples(scenes: int, seed: int) -> Iterator[pointing.evaluation.PointingSample]
+# yielding `scenes` samples per task and region ("train", "ood"), each with the first fixed-camera
+# frame, the instruction, the ground-truth keypoint (pixel and base frame), the target mask, the
+# depth, the camera, and `slots={"colour": ...}` for --instructions templates.
+TASK_SCENE_SAMPLER = ("v2f.sim.tasks.pointing", "pointing_samples")
+
+
+def _say(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def _known_errors(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Pointing's own errors (ValueError subclasses, since pointing imports nothing of v2f)
+    become one line and exit status 2, like V2FError in cli/main.py."""
+
+    @functools.wraps(handler)
+    def run(args: argparse.Namespace) -> int:
+        from pointing.errors import PointingError
+
+        try:
+            return handler(args)
+        except PointingError as error:
+            print(f"v2f: error: {error}", file=sys.stderr)
+            return 2
+
+    return run
+
+
+def _add_backend_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--backend", default="keypoint", choices=("keypoint", "hf", "http"), help="pointer backend (default keypoint)"
+    )
+    parser.add_argument(
+        "--checkpoint", help="keypoint head checkpoint folder, or the local Qwen2.5-VL folder for --backend hf"
+    )
+    parser.add_argument("--url", help="OpenAI-compatible base URL for --backend http, e.g. http://127.0.0.1:8000/v1")
+    parser.add_argument("--model", help="model name to request from --url")
+    parser.add_argument(
+        "--answer-format",
+        default="embodied-r1",
+        help="point format the hf/http model answers in: embodied-r1, robopoint, molmo, qwen2.5-vl",
+    )
+
+
+def _pointer(args: argparse.Namespace):
+    from pointing.pointer import load_pointer
+
+    return load_pointer(args.backend, args.checkpoint, args.url, args.model, args.answer_format)
+
+
+# -- v2f annotate -------------------------------------------------------------------------------
+
+
+@_known_errors
+def _annotate(args: argparse.Namespace) -> int:
+    from pointing.annotation import auto_annotate, open_annotation_server
+
+    if args.auto:
+        count = auto_annotate(args.dataset, args.out)
+        if args.json:
+            print_json({"records": count, "out": str(Path(args.out).resolve())})
+        _say(f"labelled {count} episodes of {args.dataset} from ground truth into {args.out}")
+        return 0
+    server = open_annotation_server(args.dataset, args.out, host=args.host, port=args.port)
+    session = server.session
+    _say(
+        f"annotating {len(session)} episodes of {args.dataset} into {args.out} "
+        f"({len(session.labelled())} labelled so far): open {server.url}  (Ctrl-C to stop)"
+    )
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        _say("stopped; every change is saved")
+    finally:
+        server.server_close()
+    return 0
+
+
+# -- v2f point ----------------------------------------------------------------------------------
+
+
+@_known_errors
+def _point(args: argparse.Namespace) -> int:
+    from pointing.query import point_from_files
+
+    answer = point_from_files(
+        _pointer(args), args.image, args.instruction, args.depth, args.camera, depth_scale=args.depth_scale
+    )
+    if args.json:
+        print_json(answer.to_json())
+    for index, pixel in enumerate(answer.pixels):
+        line = f"pixel ({pixel.u:.1f}, {pixel.v:.1f})"
+        if answer.waypoints:
+            w = answer.waypoints[index]
+            line += (
+                f"  base ({w.position[0]:.4f}, {w.position[1]:.4f}, {w.position[2]:.4f}) m"
+                f"  normal ({w.normal[0]:.3f}, {w.normal[1]:.3f}, {w.normal[2]:.3f})"
+            )
+        _say(line)
+    return 0
+
+
+# -- v2f train pointer --------------------------------------------------------------------------
+
+
+@_known_errors
+def _train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from pointing.keypoint_training import train_config, train_pointer_from_annotations
+
+    config = train_config(
+        args.preset,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        head=args.head,
+        seed=args.seed,
+        threads=args.threads,
+        lr=args.lr,
+    )
+    bar = tqdm(total=config.steps, desc="train pointer", file=sys.stderr, disable=args.quiet)
+
+    def progress(step: int, loss: float) -> None:
+        bar.update(1)
+        if step % 10 == 0:
+            bar.set_postfix(loss=f"{loss:.3f}")
+
+    report = train_pointer_from_annotations(args.annotations, args.out, config, progress)
+    bar.close()
+    figures = {"out": str(Path(args.out).resolve()), **report.__dict__}
+    if args.json:
+        print_json(figures)
+    in_mask = "n/a" if report.train_in_mask_rate is None else f"{report.train_in_mask_rate:.3f}"
+    _say(
+        f"saved {args.out}: {report.steps} steps in {report.seconds:.0f} s, loss {report.final_loss:.3f}, "
+        f"training images: median error {report.train_median_px_error:.2f} px, in mask {in_mask}"
+    )
+    return 0
+
+
+# -- v2f bench pointer --------------------------------------------------------------------------
+
+
+@_known_errors
+def _bench(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from pointing.bench import bench_pointer
+    from pointing.keypoint_head import PRESETS, SHIPPED_CHECKPOINT, KeypointHead, KeypointPointer
+    from pointing.records import load_rgb
+
+    weights = "checkpoint"
+    if args.backend == "keypoint" and args.checkpoint is None and not SHIPPED_CHECKPOINT.exists():
+        # Latency does not depend on the weights: time the default architecture untrained.
+        pointer, weights = KeypointPointer(KeypointHead(PRESETS[args.head])), f"untrained {args.head} preset"
+    else:
+        pointer = _pointer(args)
+    image = (
+        load_rgb(args.image)
+        if args.image
+        else np.random.default_rng(0).integers(0, 256, size=(240, 320, 3), dtype=np.uint8)
+    )
+    _say(f"[bench pointer] {args.calls} calls on a {image.shape[1]}x{image.shape[0]} image, {args.threads} threads")
+    report = bench_pointer(pointer, image, args.instruction, calls=args.calls, threads=args.threads)
+    figures = {**report.to_json(), "backend": args.backend, "weights": weights}
+    if args.json:
+        print_json(figures)
+    _say(f"median {report.median_ms:.2f} ms, p95 {report.p95_ms:.2f} ms per point call (target median <= 30 ms)")
+    return 0
+
+
+# -- v2f eval pointer ---------------------------------------------------------------------------
+
+
+def _scene_samples(scenes: int, seed: int) -> Iterator[PointingSample]:
+    module_name, function_name = TASK_SCENE_SAMPLER
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        if error.name is None or not module_name.startswith(error.name):
+            raise
+        module = None
+    sampler = getattr(module, function_name, None)
+    if sampler is None:
+        from pointing.errors import PointingError
+
+        raise PointingError(
+            f"this checkout has no task-scene sampler {module_name}.{function_name} (the task suite of issue 3); "
+            "evaluate recorded first frames instead with --dataset STORE"
+        )
+    return sampler(scenes=scenes, seed=seed)
+
+
+@_known_errors
+def _eval(args: argparse.Namespace) -> int:
+    from pointing.demo_store import DemoStore
+    from pointing.errors import PointingError
+    from pointing.evaluation import evaluate_pointer, rephraser
+
+    pointer = _pointer(args)
+    if args.dataset:
+        store = DemoStore(args.dataset)
+        samples = (store.first_frame(k).to_sample() for k in range(len(store)))
+        total = len(store)
+    else:
+        samples, total = _scene_samples(args.scenes, args.seed), None
+    rephrase = None
+    if args.instructions:
+        try:
+            phrasings = json.loads(Path(args.instructions).read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise PointingError(f"{args.instructions}: not a JSON map from task to phrasings ({error})") from error
+        if not isinstance(phrasings, dict):
+            raise PointingError(f"{args.instructions}: must be a JSON object mapping each task to a list of phrasings")
+        rephrase = rephraser(phrasings, seed=args.seed)
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc="eval pointer", file=sys.stderr, disable=args.quiet)
+    results = evaluate_pointer(pointer, samples, rephrase=rephrase, progress=lambda _: bar.update(1))
+    bar.close()
+    if args.json:
+        print_json({"results": [r.to_json() for r in results]})
+    _say(f"{'task':16s} {'region':6s} {'in mask':>8s} {'px err':>8s} {'3D err mm':>10s} {'n':>5s}")
+    for r in results:
+        error_3d = "n/a" if r.median_3d_error_m is None else f"{1000 * r.median_3d_error_m:.1f}"
+        _say(f"{r.task:16s} {r.region:6s} {r.in_mask_rate:8.3f} {r.median_px_error:8.2f} {error_3d:>10s} {r.n:5d}")
+    return 0
+
+
+# -- v2f serve pointer --------------------------------------------------------------------------
+
+
+@_known_errors
+def _serve(args: argparse.Namespace) -> int:
+    from pointing.server import PointerServer
+
+    server = PointerServer(
+        _pointer(args), host=args.host, port=args.port, model_name=args.model_name, answer_format=args.serve_format
+    )
+    _say(f"serving the {args.backend} pointer as {args.model_name!r} at {server.url}/chat/completions (Ctrl-C stops)")
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        _say("stopped")
+    finally:
+        server.server_close()
+    return 0
+
+
+def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:
+    annotate = commands.add_parser(
+        "annotate", help="label target points on a dataset's first frames (local web page, or --auto)"
+    )
+    annotate.add_argument("dataset", help="demonstration store (zarr, docs/dataset.md)")
+    annotate.add_argument("--out", required=True, help="annotation JSONL file (created or resumed)")
+    annotate.add_argument("--auto", action="store_true", help="label every episode from its ground-truth keypoint")
+    annotate.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    annotate.add_argument("--port", type=int, default=8765, help="port of the page (default 8765; 0 picks a free one)")
+    annotate.add_argument("--json", action="store_true", help="with --auto, print the result as one JSON object")
+    annotate.set_defaults(handler=_annotate)
+
+    point = commands.add_parser("point", help="point at what an instruction names in an image (and deproject it)")
+    point.add_argument("--image", required=True, help="RGB image file")
+    point.add_argument("--instruction", required=True, help="what to point at, e.g. 'press the red bottle'")
+    point.add_argument("--depth", help="aligned depth: .npy metres, or 16-bit PNG millimetres")
+    point.add_argument("--camera", help="camera JSON with intrinsics (3x3) and base_from_camera (4x4)")
+    point.add_argument("--depth-scale", type=float, help="metres per depth unit (default 0.001 for integer depth)")
+    _add_backend_arguments(point)
+    point.add_argument("--json", action="store_true", help="print pixels (and waypoints) as one JSON object")
+    point.set_defaults(handler=_point)
+
+    train = groups["train"].add_parser("pointer", help="train the keypoint head on pointing records (JSONL)")
+    train.add_argument("--annotations", required=True, help="records JSONL (from v2f annotate)")
+    train.add_argument("--out", required=True, help="checkpoint folder to write")
+    train.add_argument("--preset", default="default", help="training preset: default or quick")
+    train.add_argument("--head", help="keypoint head preset: default, small or tiny")
+    train.add_argument("--steps", type=int, help="optimiser steps (overrides the preset)")
+    train.add_argument("--batch-size", type=int, help="images per step (overrides the preset)")
+    train.add_argument("--lr", type=float, help="peak learning rate (overrides the preset)")
+    train.add_argument("--seed", type=int, help="random seed (default 0)")
+    train.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.add_argument("--json", action="store_true", help="print the training report as one JSON object")
+    train.set_defaults(handler=_train)
+
+    bench = groups["bench"].add_parser("pointer", help="latency of one point call (median_ms, p95_ms)")
+    _add_backend_arguments(bench)
+    bench.add_argument("--head", default="default", help="architecture to time when no checkpoint exists")
+    bench.add_argument("--image", help="image to point in (default: a seeded random 320x240 image)")
+    bench.add_argument("--instruction", default="press the red bottle", help="instruction to point with")
+    bench.add_argument("--calls", type=int, default=100, help="measured calls (after 10 warm-up calls)")
+    bench.add_argument("--threads", type=int, default=2, help="torch threads (default 2, the target machine)")
+    bench.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    bench.set_defaults(handler=_bench)
+
+    evaluate = groups["eval"].add_parser(
+        "pointer", help="in-mask rate, pixel and 3D error per task and region on fresh scenes (or a store)"
+    )
+    _add_backend_arguments(evaluate)
+    evaluate.add_argument("--scenes", type=int, default=20, help="scenes per task and region (default 20)")
+    evaluate.add_argument("--seed", type=int, default=1000, help="first scene seed (default 1000)")
+    evaluate.add_argument("--instructions", help="JSON map from task to phrasings ({colour} placeholders)")
+    evaluate.add_argument("--dataset", help="score a recorded store's first frames instead of rendering scenes")
+    evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
+    evaluate.add_argument("--json", action="store_true", help="print {'results': [...]} as one JSON object")
+    evaluate.set_defaults(handler=_eval)
+
+    serve = groups["serve"].add_parser("pointer", help="serve a pointer through an OpenAI-compatible chat API")
+    _add_backend_arguments(serve)
+    serve.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    serve.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    serve.add_argument("--model-name", default="v2f-pointer", help="model id the server answers as")
+    serve.add_argument(
+        "--serve-format", default="embodied-r1", help="point format of the answers (default embodied-r1)"
+    )
+    serve.set_defaults(handler=_serve)

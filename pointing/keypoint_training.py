@@ -1,0 +1,298 @@
+"""Training the keypoint head on pointing records, with the augmentation that makes it find
+targets anywhere in the image.
+
+Each sample is warped before it is seen: with probability `move_prob` the target is carried to a
+uniformly random place in the image (plus scale jitter, which stands in for the perspective
+change between table regions), else jittered a little; then cropped around it, flipped left to
+right (swapping "left" and "right" in the instruction) and colour-jittered. The instruction is
+augmented too (dropped and inserted filler words), so phrasings absent from training still work.
+The loss is the cross-entropy of the heatmap's softmax against a Gaussian around the target plus
+the soft-argmax's distance to it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import re
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch._dynamo  # imported before anything renders: see the note below
+from torch.nn import functional as F
+
+from pointing.errors import PointingError, RecordError
+from pointing.evaluation import in_mask
+from pointing.keypoint_head import (
+    PRESETS,
+    KeypointHead,
+    KeypointPointer,
+    cell_centres,
+    encode_instructions,
+    images_to_tensor,
+    save_checkpoint,
+    soft_argmax,
+)
+from pointing.records import PointRecord, image_path, load_rgb, read_records
+
+# Creating an optimizer imports torch._dynamo and with it triton, whose bundled LLVM crashes the
+# process (SIGSEGV) when Mesa's EGL (llvmpipe) has already made a context, as the simulator's
+# cameras do. Importing it here, before anything renders, keeps training and rendering in one
+# process (the tests, an evaluation that trains) safe.
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    head: str = "default"  # KeypointHeadConfig preset
+    steps: int = 2500
+    batch_size: int = 16
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100
+    heatmap_sigma_px: float = 3.0  # target Gaussian, input pixels
+    coordinate_weight: float = 0.05  # per pixel of soft-argmax error
+    crop: tuple[int, int] | None = (224, 176)  # (width, height) of training crops; None = whole image
+    move_prob: float = 0.7  # chance of carrying the target anywhere in the image
+    scale_range: tuple[float, float] = (0.85, 1.2)
+    flip: bool = True
+    colour_jitter: float = 0.15  # brightness and contrast, fraction
+    word_dropout: float = 0.1
+    filler_prob: float = 0.3  # chance of inserting a filler word into an instruction
+    seed: int = 0
+    threads: int = 0  # torch threads; 0 keeps torch's default
+
+
+TRAIN_PRESETS = {
+    "default": TrainConfig(),
+    "quick": TrainConfig(head="small", steps=400, batch_size=12, crop=(160, 128)),
+}
+
+# Words that add nothing to what to point at; inserting them teaches the instruction encoder to
+# weigh such words little.
+FILLER_WORDS = (
+    "please", "now", "the", "a", "carefully", "kindly", "robot", "go", "and", "then", "gently", "object",
+    "could", "you", "would", "thing", "item", "one", "that", "there", "over", "just", "quickly", "slowly",
+)  # fmt: skip
+_SWAP = {"left": "right", "right": "left"}
+
+
+@dataclass(frozen=True)
+class Example:
+    """A record's image in memory with its target points (original image pixels)."""
+
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    instruction: str
+    points: np.ndarray  # (P, 2) float (u, v)
+
+
+def load_examples(records: Sequence[PointRecord], records_file: str | os.PathLike) -> list[Example]:
+    examples = []
+    for record in records:
+        if not record.points:
+            continue
+        image = load_rgb(image_path(record, records_file))
+        if image.shape[:2] != (record.height, record.width):
+            raise RecordError(
+                f"{record.image} is {image.shape[1]}x{image.shape[0]} "
+                f"but its record says {record.width}x{record.height}"
+            )
+        points = np.array([[p.u, p.v] for p in record.points], dtype=np.float64)
+        examples.append(Example(image, record.instruction, points))
+    if not examples:
+        raise RecordError(f"{records_file}: no record with a target point to train on")
+    sizes = {e.image.shape[:2] for e in examples}
+    if len(sizes) > 1:
+        raise RecordError(f"{records_file}: images come in several sizes {sorted(sizes)}; the head trains on one size")
+    return examples
+
+
+# -- augmentation -------------------------------------------------------------------------------
+
+
+def augment_instruction(instruction: str, rng: random.Random, config: TrainConfig, flipped: bool) -> str:
+    words = instruction.split()
+    if flipped:
+        words = [_swap_side(w) for w in words]
+    kept = [w for w in words if rng.random() >= config.word_dropout] or words
+    if rng.random() < config.filler_prob:
+        kept.insert(rng.randrange(len(kept) + 1), rng.choice(FILLER_WORDS))
+    return " ".join(kept)
+
+
+def _swap_side(word: str) -> str:
+    match = re.fullmatch(r"(\W*)(\w+)(\W*)", word)
+    if not match or match.group(2).lower() not in _SWAP:
+        return word
+    return match.group(1) + _SWAP[match.group(2).lower()] + match.group(3)
+
+
+def augment(example: Example, rng: random.Random, config: TrainConfig) -> tuple[np.ndarray, np.ndarray, str]:
+    """A warped, cropped, flipped, colour-jittered copy: (image, points (P, 2), instruction)."""
+    image = example.image
+    height, width = image.shape[:2]
+    out_w, out_h = config.crop or (width, height)
+    out_w, out_h = min(out_w, width), min(out_h, height)
+    anchor = example.points[0]
+    scale = math.exp(rng.uniform(math.log(config.scale_range[0]), math.log(config.scale_range[1])))
+    margin = 12.0
+    if rng.random() < config.move_prob:  # the target anywhere in the crop
+        goal = np.array([rng.uniform(margin, out_w - 1 - margin), rng.uniform(margin, out_h - 1 - margin)])
+        matrix = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
+        matrix[:, 2] = goal - scale * anchor
+    else:  # the crop keeps the image's own layout, shifted a little, so borders stay real
+        left = min(max(anchor[0] - out_w / 2 + rng.uniform(-out_w / 3, out_w / 3), 0), width - out_w)
+        top = min(max(anchor[1] - out_h / 2 + rng.uniform(-out_h / 3, out_h / 3), 0), height - out_h)
+        centre = np.array([left + out_w / 2, top + out_h / 2])
+        matrix = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
+        matrix[:, 2] = np.array([out_w / 2, out_h / 2]) - scale * centre
+        goal = matrix[:, :2] @ anchor + matrix[:, 2]
+        if not (margin <= goal[0] <= out_w - 1 - margin and margin <= goal[1] <= out_h - 1 - margin):
+            matrix[:, 2] += np.clip(goal, margin, [out_w - 1 - margin, out_h - 1 - margin]) - goal
+    flipped = config.flip and rng.random() < 0.5
+    if flipped:
+        matrix = np.array([[-1.0, 0.0, out_w - 1.0], [0.0, 1.0, 0.0]]) @ np.vstack([matrix, [0, 0, 1]])
+    fill = rng.randint(40, 200)
+    warped = cv2.warpAffine(
+        image, matrix, (out_w, out_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(fill,) * 3
+    )
+    points = example.points @ matrix[:, :2].T + matrix[:, 2]
+    if config.colour_jitter > 0:
+        gain = 1 + rng.uniform(-config.colour_jitter, config.colour_jitter)
+        bias = 255 * rng.uniform(-config.colour_jitter, config.colour_jitter) / 2
+        noise = np.random.default_rng(rng.randrange(2**32)).normal(0, 3.0, warped.shape)
+        warped = np.clip(warped.astype(np.float32) * gain + bias + noise, 0, 255).astype(np.uint8)
+    return warped, points, augment_instruction(example.instruction, rng, config, flipped)
+
+
+def heatmap_targets(points: list[np.ndarray], shape: tuple[int, int], stride: int, sigma_px: float) -> torch.Tensor:
+    """(B, h, w) target distributions: a normalised Gaussian (mixture, for several points)."""
+    h, w = shape
+    us, vs = cell_centres(w, stride).numpy(), cell_centres(h, stride).numpy()
+    targets = np.zeros((len(points), h, w), np.float32)
+    for b, pts in enumerate(points):
+        for u, v in pts:
+            targets[b] += np.exp(-((vs[:, None] - v) ** 2 + (us[None, :] - u) ** 2) / (2 * sigma_px**2))
+        total = targets[b].sum()
+        if total <= 0:
+            raise PointingError(f"training target {pts.tolist()} fell outside the {w * stride}x{h * stride} crop")
+        targets[b] /= total
+    return torch.from_numpy(targets)
+
+
+# -- training -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrainReport:
+    steps: int
+    seconds: float
+    final_loss: float
+    train_median_px_error: float  # on the un-augmented training images
+    train_in_mask_rate: float | None  # when the records carry masks
+
+
+def train_keypoint_head(
+    examples: Sequence[Example],
+    config: TrainConfig = TrainConfig(),
+    progress: Callable[[int, float], None] | None = None,
+) -> tuple[KeypointHead, float]:
+    """A head fitted to `examples`; returns it (in eval mode) and the final smoothed loss."""
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    rng = random.Random(config.seed)
+    model = KeypointHead(PRESETS[config.head]).train()
+    optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+
+    def learning_rate(step: int) -> float:
+        if step < config.warmup_steps:
+            return (step + 1) / config.warmup_steps
+        done = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
+        return 0.5 * (1 + math.cos(math.pi * done))
+
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimiser, learning_rate)
+    stride = model.config.stride
+    smoothed = float("nan")
+    for step in range(config.steps):
+        batch = [augment(examples[rng.randrange(len(examples))], rng, config) for _ in range(config.batch_size)]
+        images = images_to_tensor([b[0] for b in batch])
+        ids, mask = encode_instructions([b[2] for b in batch], model.config)
+        logits = model(images, ids, mask)
+        targets = heatmap_targets([b[1] for b in batch], logits.shape[-2:], stride, config.heatmap_sigma_px)
+        log_probs = F.log_softmax(logits.flatten(1), dim=-1)
+        heatmap_loss = -(targets.flatten(1) * log_probs).sum(-1).mean()
+        single = torch.tensor([len(b[1]) == 1 for b in batch])
+        anchors = torch.tensor(np.stack([b[1][0] for b in batch]), dtype=torch.float32)
+        distance = (soft_argmax(logits, stride) - anchors).norm(dim=-1)
+        coordinate_loss = (distance * single).sum() / single.sum().clamp(min=1)
+        loss = heatmap_loss + config.coordinate_weight * coordinate_loss
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+        optimiser.step()
+        schedule.step()
+        smoothed = loss.item() if math.isnan(smoothed) else 0.95 * smoothed + 0.05 * loss.item()
+        if progress is not None:
+            progress(step + 1, smoothed)
+    return model.eval(), smoothed
+
+
+def train_pointer_from_annotations(
+    annotations: str | os.PathLike,
+    out: str | os.PathLike,
+    config: TrainConfig = TrainConfig(),
+    progress: Callable[[int, float], None] | None = None,
+) -> TrainReport:
+    """`v2f train pointer`: train on a records JSONL, save the checkpoint in `out`, report."""
+    records = read_records(annotations)
+    examples = load_examples(records, annotations)
+    started = time.perf_counter()
+    model, final_loss = train_keypoint_head(examples, config, progress)
+    seconds = time.perf_counter() - started
+    pointer = KeypointPointer(model)
+    errors, inside = [], []
+    for record in (r for r in records if r.points):
+        image = load_rgb(image_path(record, annotations))
+        (pixel,) = pointer.point(image, record.instruction)
+        errors.append(min(math.dist((pixel.u, pixel.v), (p.u, p.v)) for p in record.points))
+        if record.mask is not None:
+            inside.append(in_mask(pixel, record.mask))
+    report = TrainReport(
+        steps=config.steps,
+        seconds=seconds,
+        final_loss=final_loss,
+        train_median_px_error=float(np.median(errors)),
+        train_in_mask_rate=float(np.mean(inside)) if inside else None,
+    )
+    training = {
+        "annotations": str(Path(annotations).resolve()),
+        "records": len(examples),
+        "image_size": list(examples[0].image.shape[1::-1]),
+        "train_config": _jsonable(asdict(config)),
+        "report": asdict(report),
+    }
+    save_checkpoint(model, out, training=training)
+    return report
+
+
+def _jsonable(value):
+    if isinstance(value, tuple):
+        return list(value)
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    return value
+
+
+def train_config(preset: str = "default", **overrides) -> TrainConfig:
+    if preset not in TRAIN_PRESETS:
+        raise PointingError(f"unknown training preset {preset!r}; choose one of {', '.join(TRAIN_PRESETS)}")
+    given = {k: v for k, v in overrides.items() if v is not None}
+    if "head" in given and given["head"] not in PRESETS:
+        raise PointingError(f"unknown keypoint head preset {given['head']!r}; choose one of {', '.join(PRESETS)}")
+    return replace(TRAIN_PRESETS[preset], **given)

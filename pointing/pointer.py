@@ -1,0 +1,53 @@
+"""The pointer interface every backend implements: an image and an instruction in, pixels out.
+
+Backends (the embedded keypoint head, a Hugging Face Qwen2.5-VL, an OpenAI-compatible server)
+are chosen in one place, `load_pointer`, keyed by name, so callers depend only on `Pointer`.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from pointing.errors import BackendError
+from pointing.records import Pixel
+
+BACKENDS = ("keypoint", "hf", "http")
+
+
+@runtime_checkable
+class Pointer(Protocol):
+    """Points at what an instruction names. Pixels are in the given image (u right, v down)."""
+
+    def point(self, image: np.ndarray, instruction: str) -> list[Pixel]:
+        """`image` is (H, W, 3) uint8 RGB; returns at least one pixel or raises a PointingError."""
+        ...
+
+
+def load_pointer(
+    backend: str = "keypoint",
+    checkpoint: str | None = None,
+    url: str | None = None,
+    model: str | None = None,
+    answer_format: str = "embodied-r1",
+) -> Pointer:
+    """The named backend: `keypoint` (a checkpoint folder, or the shipped default), `hf` (a local
+    Qwen2.5-VL folder), `http` (an OpenAI-compatible server at `url`, serving `model`)."""
+    if backend == "keypoint":
+        from pointing.keypoint_head import load_keypoint_pointer
+
+        return load_keypoint_pointer(checkpoint)
+    if backend == "hf":
+        if checkpoint is None:
+            raise BackendError("the hf backend needs --checkpoint: a local Qwen2.5-VL model folder")
+        from pointing.qwen_backend import QwenPointer
+
+        return QwenPointer.from_pretrained(checkpoint, answer_format=answer_format)
+    if backend == "http":
+        if url is None:
+            raise BackendError("the http backend needs --url, e.g. http://127.0.0.1:8000/v1")
+        from pointing.http_backend import HttpPointer
+
+        return HttpPointer(url, model=model or "pointer", answer_format=answer_format)
+    raise BackendError(f"unknown pointer backend {backend!r}; choose one of {', '.join(BACKENDS)}")
