@@ -173,18 +173,22 @@ def _rot_x(angle: float) -> np.ndarray:
 
 
 def impossible_requests(
-    planner: MotionPlanner, objects: tuple[SceneObject, ...], start: np.ndarray, rng: np.random.Generator
+    planner: MotionPlanner,
+    objects: tuple[SceneObject, ...],
+    start: np.ndarray,
+    rng: np.random.Generator,
+    per_kind: int = IMPOSSIBLE_PER_KIND,
 ) -> dict[str, list[tuple[np.ndarray, np.ndarray, type[PlannerError]]]]:
     """Seeded requests that must fail: (start joints, target tcp pose, the error expected), by kind."""
     robot, checker = planner.robot, planner.checker
     requests: dict[str, list] = {"unreachable_target": [], "target_in_collision": [], "start_in_collision": []}
-    for _ in range(IMPOSSIBLE_PER_KIND):
+    for _ in range(per_kind):
         pose = np.eye(4)
         pose[:3, :3] = _tool_down(rng)
         azimuth, distance = rng.uniform(-1.2, 1.2), rng.uniform(1.0, 1.4)  # the arm reaches ~0.8 m
         pose[:3, 3] = [distance * np.cos(azimuth), distance * np.sin(azimuth), rng.uniform(0.05, 0.4)]
         requests["unreachable_target"].append((start, pose, UnreachableTargetError))
-    while len(requests["target_in_collision"]) < IMPOSSIBLE_PER_KIND:
+    while len(requests["target_in_collision"]) < per_kind:
         obj = objects[len(requests["target_in_collision"]) % len(objects)]
         pose = np.eye(4)
         pose[:3, :3] = _tool_down(rng)
@@ -196,7 +200,7 @@ def impossible_requests(
         requests["target_in_collision"].append((start, pose, TargetInCollisionError))
     reachable = robot.frame_pose(start)
     checker.set_target([obstacle.name for obstacle in checker.obstacles])  # only real contact, not margins
-    while len(requests["start_in_collision"]) < IMPOSSIBLE_PER_KIND:
+    while len(requests["start_in_collision"]) < per_kind:
         q = rng.uniform(robot.limits.lower, robot.limits.upper)
         if not checker.is_free(q):
             requests["start_in_collision"].append((q, reachable, StartInCollisionError))
@@ -222,7 +226,8 @@ def _time_impossible(planner: MotionPlanner, requests: dict[str, list]) -> dict[
     return results
 
 
-def _robot_scene_contacts(model: mujoco.MjModel, data: mujoco.MjData) -> set[tuple[str, str]]:
+def robot_scene_contacts(model: mujoco.MjModel, data: mujoco.MjData) -> set[tuple[str, str]]:
+    """(robot geom, scene geom) names of every contact between the robot and the scene right now."""
     pairs = set()
     for contact in data.contact[: data.ncon]:
         b1, b2 = model.geom_bodyid[contact.geom1], model.geom_bodyid[contact.geom2]
@@ -239,6 +244,7 @@ def run_planner_bench(
     tool: str = "pusher",
     config: PlannerConfig | None = None,
     progress: Callable[[int, int], None] | None = None,
+    impossible_per_kind: int = IMPOSSIBLE_PER_KIND,
 ) -> PlannerBenchReport:
     objects = benchmark_objects()
     planner = motion_planner(tool, objects, config)
@@ -268,13 +274,13 @@ def run_planner_bench(
             for q in [*plan.trajectory.positions[1:], *[plan.trajectory.positions[-1]] * SETTLE_STEPS]:
                 robot.command_joints(q)
                 robot.step()
-                contacts |= {(index, *pair) for pair in _robot_scene_contacts(robot.model, robot.data)}
+                contacts |= {(index, *pair) for pair in robot_scene_contacts(robot.model, robot.data)}
             if progress:
                 progress(index + 1, len(targets))
     finally:
         robot.close()
     home = np.array(SimConfig().home_joints)
-    impossible = _time_impossible(planner, impossible_requests(planner, objects, home, rng))
+    impossible = _time_impossible(planner, impossible_requests(planner, objects, home, rng, impossible_per_kind))
     successes = len(durations)
     return PlannerBenchReport(
         n=len(targets),
