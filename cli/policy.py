@@ -1,0 +1,130 @@
+"""`v2f train policy` and `v2f bench policy`: the ForceFlow contact policy (contact_policy/)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from typing import TYPE_CHECKING
+
+from cli.output import print_json
+
+if TYPE_CHECKING:
+    from cli.main import CommandGroups
+
+
+def _say(message: str) -> None:
+    print(f"[policy] {message}", file=sys.stderr, flush=True)
+
+
+def _known_errors():
+    from contact_policy.errors import ContactPolicyError
+
+    return ContactPolicyError
+
+
+def _train(args: argparse.Namespace) -> int:
+    from contact_policy.config import preset
+    from contact_policy.train import train_policy
+
+    try:
+        overrides = {"mode": args.mode} if args.mode else {}
+        config, train = preset(args.preset, args.variant, **overrides)
+        changes = {
+            key: value
+            for key, value in (
+                ("max_steps", args.steps),
+                ("batch_size", args.batch_size),
+                ("lr", args.lr),
+                ("seed", args.seed),
+                ("num_workers", args.num_workers),
+                ("checkpoint_every", args.checkpoint_every),
+            )
+            if value is not None
+        }
+        train = dataclasses.replace(train, **changes)
+        result = train_policy(
+            args.dataset,
+            args.out,
+            config,
+            train,
+            resume=args.resume,
+            device=args.device,
+            preset=args.preset,
+            variant=args.variant,
+        )
+    except _known_errors() as error:
+        print(f"v2f: error: {error}", file=sys.stderr)
+        return 2
+    summary = {
+        "step": result.step,
+        "loss": result.loss,
+        "checkpoint": str(result.checkpoint),
+        "seconds": result.seconds,
+    }
+    if args.json:
+        print_json(summary)
+    else:
+        _say(f"trained to step {result.step}, loss {result.loss:.4f}, checkpoint {result.checkpoint}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from contact_policy.bench import benchmark_policy
+
+    try:
+        figures = benchmark_policy(
+            args.preset,
+            euler_steps=args.steps,
+            dtype=args.dtype,
+            calls=args.calls,
+            warmup=args.warmup,
+            checkpoint=args.checkpoint,
+            compile=not args.no_compile,
+            progress=_say,
+        )
+    except _known_errors() as error:
+        print(f"v2f: error: {error}", file=sys.stderr)
+        return 2
+    if args.json:
+        print_json(figures)
+    else:
+        for key, value in figures.items():
+            print(f"{key:20s} {value}", file=sys.stderr)
+    return 0
+
+
+def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:
+    from contact_policy.config import PRESETS, VARIANTS
+
+    train = groups["train"].add_parser(
+        "policy", help="train ForceFlow on a demonstration store (torchrun for several processes)"
+    )
+    train.add_argument("--dataset", required=True, help="v2f-demos zarr store (docs/dataset.md)")
+    train.add_argument("--preset", choices=sorted(PRESETS), default="sim")
+    train.add_argument("--variant", choices=list(VARIANTS), default="full", help="the paper's ablations")
+    train.add_argument("--mode", choices=["interaction", "full"], help="default: the preset's (interaction)")
+    train.add_argument("--out", required=True, help="run folder: checkpoint.pt and metrics.csv")
+    train.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    train.add_argument("--steps", type=int, help="override the preset's max_steps")
+    train.add_argument("--batch-size", type=int, help="per process")
+    train.add_argument("--lr", type=float)
+    train.add_argument("--seed", type=int)
+    train.add_argument("--num-workers", type=int, help="DataLoader workers assembling batches")
+    train.add_argument("--checkpoint-every", type=int)
+    train.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    train.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    train.set_defaults(handler=_train)
+
+    bench = groups["bench"].add_parser(
+        "policy", help="latency of one predict_chunk: fast path vs the plain eager fp32 path, side by side"
+    )
+    bench.add_argument("--preset", choices=sorted(PRESETS), default="paper")
+    bench.add_argument("--steps", type=int, default=20, help="Euler steps per chunk")
+    bench.add_argument("--dtype", choices=["fp32", "bf16"], default="bf16", help="the fast path's matmul precision")
+    bench.add_argument("--calls", type=int, default=50, help="timed calls of each path")
+    bench.add_argument("--warmup", type=int, default=3)
+    bench.add_argument("--checkpoint", help="bench trained weights instead of random ones (must match --preset)")
+    bench.add_argument("--no-compile", action="store_true", help="fast path without torch.compile")
+    bench.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
+    bench.set_defaults(handler=_bench)

@@ -1,0 +1,140 @@
+"""Latency of one `predict_chunk` (both views of every frame encoded, n Euler steps): fast path vs plain path.
+
+Both paths wrap the same weights in a `ForceFlowPolicy` and get the same observations and noise; their
+calls alternate within one run so machine load hits both alike. Each timed call starts a fresh chunk
+(reset, H observations, then `predict_chunk`), so every call encodes To frames x 2 views, as a re-plan
+after 32 executed steps does. Without a checkpoint the weights are random, with the zero-initialised
+layers (AdaLN, head) drawn too, so every block shapes the output and the comparison means something.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from contact_policy.checkpoint import load_model
+from contact_policy.config import preset as preset_config
+from contact_policy.model import ForceFlow
+from contact_policy.normalizer import MinMax, Normalizer
+from contact_policy.policy import ForceFlowPolicy, PolicyObservation
+
+
+def randomize_zero_init(model: ForceFlow, seed: int, std: float = 0.02) -> None:
+    """Give the zero-initialised linears (AdaLN modulations, output head) random values."""
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, nn.Linear) and not module.weight.any():
+                module.weight.copy_(torch.randn(module.weight.shape, generator=generator) * std)
+                module.bias.copy_(torch.randn(module.bias.shape, generator=generator) * std)
+
+
+def unit_normalizer() -> Normalizer:
+    """Ranges of [-1, 1] everywhere: physical and normalised units coincide."""
+    return Normalizer(
+        MinMax(-np.ones(7), np.ones(7)), MinMax(-np.ones(7), np.ones(7)), MinMax(-np.ones(6), np.ones(6)), np.eye(4)[0]
+    )
+
+
+def synthetic_observations(count: int, height: int, width: int, seed: int) -> list[PolicyObservation]:
+    rng = np.random.default_rng(seed)
+    observations = []
+    for _ in range(count):
+        quat = np.array([0.0, 1.0, 0.0, 0.0]) + rng.normal(0, 0.05, 4)
+        observations.append(
+            PolicyObservation(
+                rgb_fixed=rng.integers(0, 256, (height, width, 3), dtype=np.uint8),
+                rgb_wrist=rng.integers(0, 256, (height, width, 3), dtype=np.uint8),
+                tcp_pose=np.concatenate(
+                    [np.array([0.3, 0.0, 0.2]) + rng.uniform(-0.05, 0.05, 3), quat / np.linalg.norm(quat)]
+                ),
+                gripper=float(rng.uniform()),
+                wrench=rng.normal(0, 0.5, 6),
+            )
+        )
+    return observations
+
+
+def _percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q))
+
+
+def benchmark_policy(
+    preset: str = "paper",
+    euler_steps: int = 20,
+    dtype: str = "bf16",
+    calls: int = 50,
+    warmup: int = 3,
+    checkpoint: str | os.PathLike | None = None,
+    compile: bool = True,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    say = progress or (lambda _message: None)
+    config, _ = preset_config(preset)
+    if checkpoint is not None:
+        model, loaded = load_model(checkpoint, expected=config)
+        normalizer = loaded.normalizer
+    else:
+        torch.manual_seed(seed)
+        model = ForceFlow(config).eval()
+        randomize_zero_init(model, seed)
+        normalizer = unit_normalizer()
+    params = sum(p.numel() for p in model.parameters())
+    baseline = ForceFlowPolicy(model, normalizer, fast=False, euler_steps=euler_steps, seed=seed)
+    say(f"building the fast path ({dtype}, compile={compile})")
+    start = time.perf_counter()
+    fast = ForceFlowPolicy(
+        model, normalizer, fast=True, dtype=dtype, compile=compile, euler_steps=euler_steps, seed=seed
+    )
+    per_call = config.force_history
+    observations = synthetic_observations(per_call * (calls + warmup), config.camera_height, config.camera_width, seed)
+
+    def timed(policy: ForceFlowPolicy, i: int) -> tuple[float, np.ndarray]:
+        policy.reset()
+        chunk_obs = observations[i * per_call : (i + 1) * per_call]
+        for observation in chunk_obs[:-1]:
+            policy.observe(observation)
+        begin = time.perf_counter()
+        policy.predict_chunk(chunk_obs[-1])
+        return time.perf_counter() - begin, policy.last_normalized
+
+    for i in range(warmup):  # the first fast call compiles
+        timed(fast, i)
+        if i == 0:
+            compile_seconds = time.perf_counter() - start
+            say(f"fast path ready after {compile_seconds:.1f} s; timing {calls} calls of each path")
+        timed(baseline, i)
+    fast_ms, base_ms, max_diff = [], [], 0.0
+    for i in range(warmup, warmup + calls):
+        order = (fast, baseline) if i % 2 else (baseline, fast)
+        results = {id(p): timed(p, i) for p in order}
+        (t_fast, out_fast), (t_base, out_base) = results[id(fast)], results[id(baseline)]
+        fast_ms.append(t_fast * 1e3)
+        base_ms.append(t_base * 1e3)
+        max_diff = max(max_diff, float(np.abs(out_fast - out_base).max()))
+    median, base_median = statistics.median(fast_ms), statistics.median(base_ms)
+    return {
+        "preset": preset,
+        "median_ms": round(median, 2),
+        "p95_ms": round(_percentile(fast_ms, 95), 2),
+        "baseline_median_ms": round(base_median, 2),
+        "baseline_p95_ms": round(_percentile(base_ms, 95), 2),
+        "speedup": round(base_median / median, 2),
+        "max_abs_diff": max_diff,
+        "euler_steps": euler_steps,
+        "dtype": dtype,
+        "params": params,
+        "calls": calls,
+        "compile": compile,
+        "compile_seconds": round(compile_seconds, 1),
+        "threads": torch.get_num_threads(),
+        "load_average": round(os.getloadavg()[0], 2),
+        "weights": str(checkpoint) if checkpoint is not None else "random",
+    }

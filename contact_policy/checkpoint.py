@@ -1,0 +1,109 @@
+"""Checkpoints: one file holding the config, the normaliser, the EMA weights and (while training) the optimiser state.
+
+`DIR/checkpoint.pt` is written atomically (a temporary file in the same folder, then a rename), so a
+crash mid-save leaves the previous checkpoint intact. Loading needs nothing but the folder, and loading
+into a config that differs from the stored one is an error that lists the differing fields.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from contact_policy.config import ForceFlowConfig, TrainConfig, config_differences
+from contact_policy.errors import CheckpointError
+from contact_policy.model import ForceFlow
+from contact_policy.normalizer import Normalizer
+
+FORMAT = "forceflow-checkpoint"
+VERSION = 1
+FILENAME = "checkpoint.pt"
+
+
+@dataclass
+class Checkpoint:
+    config: ForceFlowConfig
+    normalizer: Normalizer
+    weights: dict  # EMA weights: what inference uses
+    step: int
+    preset: str | None = None
+    variant: str | None = None
+    train_config: TrainConfig | None = None
+    train_state: dict | None = None  # raw weights, optimiser and schedule (absent in an export)
+
+
+def checkpoint_path(directory: str | os.PathLike) -> Path:
+    return Path(directory) / FILENAME
+
+
+def save_checkpoint(directory: str | os.PathLike, checkpoint: Checkpoint) -> Path:
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "preset": checkpoint.preset,
+        "variant": checkpoint.variant,
+        "step": checkpoint.step,
+        "config": checkpoint.config.to_dict(),
+        "normalizer": checkpoint.normalizer.to_dict(),
+        "weights": checkpoint.weights,
+        "train_config": checkpoint.train_config.to_dict() if checkpoint.train_config else None,
+        "train_state": checkpoint.train_state,
+    }
+    final = directory / FILENAME
+    temporary = directory / f".{FILENAME}.{os.getpid()}.tmp"
+    torch.save(payload, temporary)
+    os.replace(temporary, final)
+    return final
+
+
+def load_checkpoint(
+    directory: str | os.PathLike, expected: ForceFlowConfig | None = None, map_location: str | torch.device = "cpu"
+) -> Checkpoint:
+    path = checkpoint_path(directory)
+    if not path.is_file():
+        raise CheckpointError(f"{directory}: no {FILENAME}; train one with `v2f train policy --out {directory}`")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:  # a truncated or foreign file: say which file, keep the cause
+        raise CheckpointError(f"{path}: not a readable checkpoint ({error})") from error
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a ForceFlow checkpoint (format {payload.get('format')!r})")
+    if payload.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')}, this code reads {VERSION}")
+    config = ForceFlowConfig.from_dict(payload["config"])
+    if expected is not None and expected != config:
+        differences = config_differences(expected.to_dict(), config.to_dict())
+        raise CheckpointError(
+            f"{path} was trained with another config (preset {payload.get('preset')!r}, variant "
+            f"{payload.get('variant')!r}); differing fields: " + "; ".join(differences)
+        )
+    return Checkpoint(
+        config=config,
+        normalizer=Normalizer.from_dict(payload["normalizer"]),
+        weights=payload["weights"],
+        step=int(payload["step"]),
+        preset=payload.get("preset"),
+        variant=payload.get("variant"),
+        train_config=TrainConfig.from_dict(payload["train_config"]) if payload.get("train_config") else None,
+        train_state=payload.get("train_state"),
+    )
+
+
+def load_model(
+    directory: str | os.PathLike, expected: ForceFlowConfig | None = None, device: str | torch.device = "cpu"
+) -> tuple[ForceFlow, Checkpoint]:
+    """The EMA model of a checkpoint, in eval mode on `device`, and the checkpoint it came from."""
+    checkpoint = load_checkpoint(directory, expected)
+    model = ForceFlow(checkpoint.config)
+    try:
+        model.load_state_dict(checkpoint.weights)
+    except RuntimeError as error:
+        raise CheckpointError(
+            f"{checkpoint_path(directory)}: weights do not fit the stored config ({error})"
+        ) from error
+    return model.to(device).eval(), checkpoint

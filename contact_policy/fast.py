@@ -1,0 +1,238 @@
+"""Chunk samplers: the plain one (eager, the network as trained) and the fast one (what the policy runs by default).
+
+The fast sampler does per chunk, once, everything that does not depend on the flow time:
+  - the vector condition and, since the Euler times are known in advance (1, 1 - 1/n, ...), every step's
+    AdaLN modulation of every block (one matrix product for all steps and blocks);
+  - the cross-attention keys and values of the visual tokens, folded further: with To visual tokens,
+    softmax(LN(h) W_Q K^T) V W_O becomes softmax(LN(h) A + c) B with A = W_Q^T K^T / sqrt(d) (d x heads*To)
+    and B = V W_O per head (heads*To x d), the LayerNorm affine folded into A and c and the branch gate
+    folded into B. Two (64 x 384) x (384 x 384) products per block become two of width heads*To.
+Then each Euler step runs one compiled graph (torch.compile with weight freezing, so the linears'
+weights are prepacked for oneDNN/AMX) with the matrix products in bf16 and the residual stream,
+LayerNorms, softmax and the Euler update in fp32. BatchNorm is folded into the convolutions.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import math
+import warnings
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from contact_policy import flow
+from contact_policy.dit import DiT1D
+from contact_policy.model import Condition, ForceFlow
+from contact_policy.normalizer import images_to_unit_range
+
+DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
+
+
+class PlainSampler:
+    """The straightforward path: eager fp32 network, every Euler step recomputes everything."""
+
+    def __init__(self, model: ForceFlow, steps: int) -> None:
+        self.model = model.eval()
+        self.steps = steps
+
+    @torch.inference_mode()
+    def encode_images(self, images: torch.Tensor) -> torch.Tensor:
+        """(N, 2, 3, h, w) uint8 -> (N, sequence_dim) visual tokens."""
+        return self.model.images(images_to_unit_range(images[:, None]))[:, 0]
+
+    @torch.inference_mode()
+    def sample(
+        self, tokens: torch.Tensor, state: torch.Tensor, force: torch.Tensor, noise: torch.Tensor
+    ) -> torch.Tensor:
+        """Visual tokens (B, To, S), normalised state (B, To, 7) and force history (B, H, 6) -> actions (B, Ha, A)."""
+        vector = self.model.vector(state, force if self.model.config.use_force else None)
+        condition = Condition(vector, tokens)
+        return flow.euler_sample(lambda x, k: self.model.velocity(x, k, condition), noise, self.steps)
+
+
+def fold_batchnorm(module: nn.Module) -> nn.Module:
+    """Fold every eval-mode BatchNorm2d registered right after a Conv2d into that conv (in place).
+
+    Registration order is forward order in torchvision's ResNet (conv1, bn1, relu, conv2, bn2, downsample
+    = [conv, bn]), the only encoder here that has BatchNorm.
+    """
+    for child in module.children():
+        fold_batchnorm(child)
+    for (conv_name, conv), (bn_name, bn) in itertools.pairwise(list(module.named_children())):
+        if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+            setattr(module, conv_name, fuse_conv_bn_eval(conv.eval(), bn.eval()))
+            setattr(module, bn_name, nn.Identity())
+    return module
+
+
+class _EulerStep(nn.Module):
+    """One Euler step of the DiT given the chunk's precomputed per-step tensors; holds the time-dependent weights."""
+
+    def __init__(self, dit: DiT1D, dtype: torch.dtype) -> None:
+        super().__init__()
+        self.dtype = dtype
+        self.heads = dit.blocks[0].attn.heads
+        self.x_proj = copy.deepcopy(dit.x_proj).to(dtype)
+        self.register_buffer("positions", dit.positions.clone())
+        self.qkv = nn.ModuleList(copy.deepcopy(b.attn.qkv).to(dtype) for b in dit.blocks)
+        self.proj = nn.ModuleList(copy.deepcopy(b.attn.proj).to(dtype) for b in dit.blocks)
+        self.fc1 = nn.ModuleList(copy.deepcopy(b.mlp[0]).to(dtype) for b in dit.blocks)
+        self.fc2 = nn.ModuleList(copy.deepcopy(b.mlp[2]).to(dtype) for b in dit.blocks)
+        self.head1 = copy.deepcopy(dit.final.head[0]).to(dtype)
+        self.head2 = copy.deepcopy(dit.final.head[2]).to(dtype)
+
+    def forward(
+        self,
+        x: torch.Tensor,  # (B, Ha, A) fp32, the current a^k
+        dk: float,
+        mods: torch.Tensor,  # (depth, 6, B, 1, d): shift1, scale1, gate1, shift3, scale3, gate3
+        final_mod: torch.Tensor,  # (2, B, 1, d): shift, scale
+        cross_a: torch.Tensor,  # (depth, B, d, heads*To)
+        cross_c: torch.Tensor,  # (depth, B, 1, heads*To)
+        cross_b: torch.Tensor,  # (depth, B, heads*To, d), gate folded in
+        cross_bias: torch.Tensor,  # (depth, B, 1, d), gate folded in
+    ) -> torch.Tensor:
+        dt = self.dtype
+        b, n, _ = x.shape
+        h = self.x_proj(x.to(dt)).float() + self.positions
+        d = h.shape[-1]
+        to = cross_a.shape[-1] // self.heads
+        for i in range(len(self.qkv)):
+            shift1, scale1, gate1, shift3, scale3, gate3 = mods[i]
+            a = F.layer_norm(h, (d,), eps=1e-6) * (1 + scale1) + shift1
+            q, k, v = self.qkv[i](a.to(dt)).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+            y = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(b, n, d)
+            h = h + gate1 * self.proj[i](y).float()
+            z = F.layer_norm(h, (d,), eps=1e-6)
+            scores = (z @ cross_a[i] + cross_c[i]).view(b, n, self.heads, to).softmax(-1).view(b, n, -1)
+            h = h + scores @ cross_b[i] + cross_bias[i]
+            a = F.layer_norm(h, (d,), eps=1e-6) * (1 + scale3) + shift3
+            h = h + gate3 * self.fc2[i](F.silu(self.fc1[i](a.to(dt)))).float()
+        shift, scale = final_mod
+        a = F.layer_norm(h, (d,), eps=1e-6) * (1 + scale) + shift
+        velocity = self.head2(F.silu(self.head1(a.to(dt)))).float()
+        return x - dk * velocity
+
+
+class FastSampler:
+    """Same velocity field and Euler scheme as `PlainSampler`, restructured for batch-1 latency (see module doc)."""
+
+    def __init__(self, model: ForceFlow, steps: int, dtype: str = "bf16", compile: bool = True) -> None:
+        if dtype not in DTYPES:
+            raise ValueError(f"dtype {dtype!r} is not one of {sorted(DTYPES)}")
+        model = copy.deepcopy(model).eval()
+        self.config = model.config
+        self.steps = steps
+        self.dtype = DTYPES[dtype]
+        device = next(model.parameters()).device
+        self.encoder = fold_batchnorm(model.images).to(self.dtype).to(memory_format=torch.channels_last)
+        self.vector = model.vector
+        dit = model.dit
+        self.dit = dit
+        self.step = _EulerStep(dit, self.dtype).to(device).eval()
+        # Every block's modulation linear as one (depth * 7d) x d matrix, plus the final layer's.
+        self.mod_weight = torch.cat([blk.modulation[1].weight for blk in dit.blocks]).detach()
+        self.mod_bias = torch.cat([blk.modulation[1].bias for blk in dit.blocks]).detach()
+        self.times = flow.euler_times(steps).to(device)
+        self._encode = self._encode_eager
+        self._step = self.step
+        if compile:
+            self._compile(device)
+
+    def _compile(self, device: torch.device) -> None:
+        try:
+            self._step = torch.compile(self.step, dynamic=False)
+            self._encode = torch.compile(self._encode_eager, dynamic=False)
+        except Exception as error:  # no compiler backend on this platform: stay eager, say so once
+            warnings.warn(f"torch.compile unavailable ({error}); the fast sampler runs eager", stacklevel=2)
+
+    def _compiling(self):
+        """Inductor reads `freezing` when it compiles, which happens lazily at a call: set it around every call.
+
+        Freezing treats the weights as constants, so oneDNN can prepack them (AMX bf16 on this CPU) and fold
+        constant subexpressions; it is a global inductor setting, patched only for our calls.
+        """
+        return torch._inductor.config.patch(freezing=True)
+
+    def _encode_eager(self, images: torch.Tensor) -> torch.Tensor:
+        """(N, 2, 3, h, w) uint8 -> (N, sequence_dim) fp32."""
+        n = images.shape[0]
+        views = self.encoder.views
+
+        def unit(x: torch.Tensor) -> torch.Tensor:
+            return (x.to(self.dtype) * (2.0 / 255.0) - 1.0).contiguous(memory_format=torch.channels_last)
+
+        if len(views) == 1:
+            return views[0](unit(images.flatten(0, 1))).float().view(n, -1)
+        return torch.cat([enc(unit(images[:, v])).float() for v, enc in enumerate(views)], dim=-1)
+
+    @torch.inference_mode()
+    def encode_images(self, images: torch.Tensor) -> torch.Tensor:
+        """(N, 2, 3, h, w) uint8 -> (N, sequence_dim) visual tokens (fp32)."""
+        with self._compiling():
+            return self._encode(images)
+
+    @torch.inference_mode()
+    def precompute(self, tokens: torch.Tensor, state: torch.Tensor, force: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Everything of a chunk that does not depend on a^k: per-step modulations and the folded cross-attention."""
+        dit = self.dit
+        c = self.config
+        vector = self.vector(state.float(), force.float() if c.use_force else None)  # (B, Dv)
+        emb = dit.cond_embed(dit.time_embed(self.times)[:, None, :] + vector[None])  # (S, B, d)
+        act = F.silu(emb)
+        steps, b, d = emb.shape
+        mods = F.linear(act, self.mod_weight, self.mod_bias).view(steps, b, c.depth, 7, d)
+        # Order (shift1, scale1, gate1, gate2, shift3, scale3, gate3); gate2 goes into the cross-attention.
+        gate2 = mods[:, :, :, 3]
+        mods = mods[:, :, :, [0, 1, 2, 4, 5, 6]].permute(0, 2, 3, 1, 4)[:, :, :, :, None]  # (S, depth, 6, B, 1, d)
+        final_mod = dit.final.modulation[1](act).view(steps, b, 2, d).permute(0, 2, 1, 3)[:, :, :, None]
+        heads, dh = c.heads, d // c.heads
+        cond = tokens.float() + dit.sequence_positions  # (B, To, S)
+        to = cond.shape[1]
+        cross_a, cross_c, cross_b, cross_bias = [], [], [], []
+        for i, blk in enumerate(dit.blocks):
+            ca = blk.cross
+            key, value = ca.kv(cond).view(b, to, 2, heads, dh).unbind(2)  # (B, To, H, dh)
+            wq = ca.q.weight.view(heads, dh, d)
+            a = torch.einsum("hed,bjhe->bdhj", wq, key) / math.sqrt(dh)  # (B, d, H, To)
+            cq = torch.einsum("he,bjhe->bhj", ca.q.bias.view(heads, dh), key) / math.sqrt(dh)
+            gamma, beta = blk.norm2.weight, blk.norm2.bias
+            cross_c.append((torch.einsum("d,bdhj->bhj", beta, a) + cq).reshape(b, 1, heads * to))
+            cross_a.append((gamma[None, :, None, None] * a).reshape(b, d, heads * to))
+            vo = torch.einsum("bjhe,ohe->bhjo", value, ca.proj.weight.view(d, heads, dh)).reshape(b, heads * to, d)
+            g = gate2[:, :, i]  # (S, B, d)
+            cross_b.append(vo[None] * g[:, :, None, :])
+            cross_bias.append((ca.proj.bias * g)[:, :, None, :])
+        return {
+            "mods": mods,
+            "final_mod": final_mod,
+            "cross_a": torch.stack(cross_a),  # (depth, B, d, H*To), same for every step
+            "cross_c": torch.stack(cross_c),
+            "cross_b": torch.stack(cross_b, dim=1),  # (S, depth, B, H*To, d)
+            "cross_bias": torch.stack(cross_bias, dim=1),  # (S, depth, B, 1, d)
+        }
+
+    @torch.inference_mode()
+    def sample(
+        self, tokens: torch.Tensor, state: torch.Tensor, force: torch.Tensor, noise: torch.Tensor
+    ) -> torch.Tensor:
+        pre = self.precompute(tokens, state, force)
+        x = noise.float()
+        dk = 1.0 / self.steps
+        with self._compiling():
+            for s in range(self.steps):
+                x = self._step(
+                    x,
+                    dk,
+                    pre["mods"][s],
+                    pre["final_mod"][s],
+                    pre["cross_a"],
+                    pre["cross_c"],
+                    pre["cross_b"][s],
+                    pre["cross_bias"][s],
+                )
+        return x

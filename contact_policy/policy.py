@@ -1,0 +1,176 @@
+"""The ForceFlow policy at run time: observation buffers, normalisation, frames, and chunk prediction.
+
+    policy = ForceFlowPolicy.from_checkpoint("runs/press", device="cpu")
+    policy.reset()                       # at the handover: the next observation's pose becomes the frame
+    for each control step:
+        obs = PolicyObservation(rgb_fixed, rgb_wrist, tcp_pose, gripper, wrench)
+        if re-planning:
+            actions, forces = policy.predict_chunk(obs)    # (64, 7) base-frame commands, (64, 6) or None
+        else:
+            policy.observe(obs)          # keeps the force history and the last frames current
+
+Every control step must reach the policy (`observe` or `predict_chunk`): the force history is the last
+H steps, not the last H calls. `actions[i]` has the layout of the dataset's `data/action`: target minus
+measured position (3, m, base frame), rotation vector from measured to target (3, rad, base frame),
+gripper command; apply it to the pose measured at step i, as the expert's commands were.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from contact_policy import frames
+from contact_policy.checkpoint import load_model
+from contact_policy.config import FORCE_DIM, ForceFlowConfig
+from contact_policy.errors import ObservationError
+from contact_policy.fast import FastSampler, PlainSampler
+from contact_policy.images import prepare_frames
+from contact_policy.model import ForceFlow
+from contact_policy.normalizer import Normalizer
+
+
+@dataclass(frozen=True)
+class PolicyObservation:
+    """What the policy reads at one control step (the fields of `v2f.robot.Observation` it needs)."""
+
+    rgb_fixed: np.ndarray  # (240, 320, 3) uint8, fixed (global) camera
+    rgb_wrist: np.ndarray  # (240, 320, 3) uint8, wrist camera
+    tcp_pose: np.ndarray  # (7,) position (m) then quaternion w, x, y, z; tcp in the base frame
+    gripper: float  # measured closure, 0 open .. 1 closed
+    wrench: np.ndarray  # (6,) force (N) then torque (N m) on the tool, tcp frame, tared
+
+
+class Chunk(NamedTuple):
+    actions: np.ndarray  # (Ha, 7) base-frame commands, layout of data/action
+    forces: np.ndarray | None  # (Ha, 6) predicted next-step wrench (tcp frame), None without force prediction
+
+
+@dataclass
+class _Frame:
+    images: torch.Tensor  # (2, 3, h, w) uint8 at the encoder size
+    state: np.ndarray  # (7,) pose in the policy frame + gripper
+    token: torch.Tensor | None = None  # the frame's visual token, once encoded
+
+
+class ForceFlowPolicy:
+    """Closed-loop ForceFlow: `reset()` at the handover, then `observe` / `predict_chunk` every control step."""
+
+    def __init__(
+        self,
+        model: ForceFlow,
+        normalizer: Normalizer,
+        *,
+        device: str | torch.device = "cpu",
+        fast: bool = True,
+        dtype: str = "bf16",
+        compile: bool = True,
+        euler_steps: int | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.config: ForceFlowConfig = model.config
+        self.normalizer = normalizer
+        self.device = torch.device(device)
+        self.euler_steps = euler_steps or self.config.euler_steps
+        model = model.to(self.device).eval()
+        self.sampler = (
+            FastSampler(model, self.euler_steps, dtype=dtype, compile=compile)
+            if fast
+            else PlainSampler(model, self.euler_steps)
+        )
+        self._seed = seed
+        self.last_normalized: np.ndarray | None = None  # the last chunk in normalised units, for diagnostics
+        self.reset()
+
+    @staticmethod
+    def from_checkpoint(
+        directory: str | os.PathLike,
+        device: str | torch.device = "cpu",
+        expected: ForceFlowConfig | None = None,
+        **options,
+    ) -> ForceFlowPolicy:
+        """Load the EMA weights, config and normaliser of `directory/checkpoint.pt`; `options` as the constructor."""
+        model, checkpoint = load_model(directory, expected, device)
+        return ForceFlowPolicy(model, checkpoint.normalizer, device=device, **options)
+
+    def reset(self, handover_pose: np.ndarray | None = None, seed: int | None = None) -> None:
+        """Forget all history. In interaction mode the frame is `handover_pose` (7,) or else the next observed pose."""
+        self._frames: deque[_Frame] = deque(maxlen=self.config.obs_horizon)
+        self._wrenches: deque[np.ndarray] = deque(maxlen=self.config.force_history)
+        self._generator = torch.Generator(self.device).manual_seed(self._seed if seed is None else seed)
+        self._reference: tuple[np.ndarray, np.ndarray] | None = None
+        if self.config.mode == "full":
+            self._reference = (np.zeros(3), frames.quat_to_matrix(self.normalizer.reference_quat))
+        elif handover_pose is not None:
+            pose = _vector(handover_pose, (7,), "handover_pose")
+            self._reference = (pose[:3], frames.quat_to_matrix(pose[3:]))
+
+    def observe(self, observation: PolicyObservation) -> None:
+        """Append one control step to the observation and force-history buffers."""
+        pose = _vector(observation.tcp_pose, (7,), "tcp_pose")
+        wrench = _vector(observation.wrench, (FORCE_DIM,), "wrench")
+        gripper = float(observation.gripper)
+        if not np.isfinite(gripper):
+            raise ObservationError(f"gripper is {gripper}; expected a closure in 0..1")
+        images = [self._image(getattr(observation, name), name) for name in ("rgb_fixed", "rgb_wrist")]
+        if self._reference is None:
+            self._reference = (pose[:3], frames.quat_to_matrix(pose[3:]))
+        position, rotation = self._reference
+        state = np.concatenate([frames.pose_in_frame(pose, position, rotation), [gripper]])
+        prepared = prepare_frames(np.stack(images), self.config.image_height, self.config.image_width)
+        self._frames.append(_Frame(prepared, state))
+        self._wrenches.append(wrench)
+
+    @torch.inference_mode()
+    def predict_chunk(self, observation: PolicyObservation | None = None) -> Chunk:
+        """Observe `observation` (when given), then sample a chunk of `action_horizon` steps."""
+        if observation is not None:
+            self.observe(observation)
+        if not self._frames:
+            raise ObservationError("predict_chunk before any observation; pass one or call observe() first")
+        c = self.config
+        frames_ = [self._frames[0]] * (c.obs_horizon - len(self._frames)) + list(self._frames)
+        wrenches = [self._wrenches[0]] * (c.force_history - len(self._wrenches)) + list(self._wrenches)
+        todo: list[_Frame] = []
+        for frame in frames_:  # encode each frame once: a frame stays in the buffer for To calls
+            if frame.token is None and all(frame is not seen for seen in todo):
+                todo.append(frame)
+        if todo:
+            tokens = self.sampler.encode_images(torch.stack([f.images for f in todo]).to(self.device))
+            for frame, token in zip(todo, tokens, strict=True):
+                frame.token = token
+        tokens = torch.stack([f.token for f in frames_])[None]
+        state = self.normalizer.state.normalize(
+            torch.as_tensor(np.stack([f.state for f in frames_]), dtype=torch.float32)
+        )
+        force = self.normalizer.force.normalize(torch.as_tensor(np.stack(wrenches), dtype=torch.float32))
+        noise = torch.randn((1, c.action_horizon, c.action_dim), generator=self._generator, device=self.device)
+        normalized = self.sampler.sample(tokens, state[None].to(self.device), force[None].to(self.device), noise)[0]
+        normalized = normalized.float().cpu().numpy()
+        self.last_normalized = normalized
+        motion, force_pred = self.normalizer.unnormalize_action(normalized.astype(np.float64))
+        actions = frames.motion_to_base(motion, self._reference[1])
+        return Chunk(actions, force_pred)
+
+    def _image(self, image: np.ndarray, name: str) -> np.ndarray:
+        expected = (self.config.camera_height, self.config.camera_width, 3)
+        image = np.asarray(image)
+        if image.shape != expected or image.dtype != np.uint8:
+            raise ObservationError(
+                f"{name} is {image.dtype} {image.shape}; the policy reads uint8 RGB {expected} (height, width, 3)"
+            )
+        return image
+
+
+def _vector(value, shape: tuple[int, ...], name: str) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != shape:
+        raise ObservationError(f"{name} has shape {array.shape}, expected {shape}")
+    if not np.isfinite(array).all():
+        raise ObservationError(f"{name} holds non-finite values {array.tolist()}; check the sensor (tare, cable)")
+    return array
