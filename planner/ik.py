@@ -5,7 +5,7 @@ generator. Every seed that converges gives a candidate; candidates are moved by 
 towards the current configuration where the limits allow (joints with a +-2 pi range reach the
 same pose at q and q +- 2 pi). Once one candidate is collision-free, a few more seeds look for a
 nearer one, and the nearest (L1 joint distance) is returned. A seed that stops making progress
-(stuck on a joint limit) is abandoned early, so an unreachable pose fails in tens of milliseconds.
+(stuck on a joint limit) is abandoned early, so an unreachable pose fails in about 0.1 s.
 """
 
 from __future__ import annotations
@@ -117,7 +117,8 @@ def _descend(
         elif iteration - best_iteration > config.stall_iterations:
             break
         jacobian = pin.getFrameJacobian(model, data, frame, pin.LOCAL)
-        jacobian = pin.Jlog6(target.actInv(current)) @ jacobian  # d error / dq, up to sign
+        # As in Pinocchio's IK example (-Jlog6(...) J and a step of -J^T(...)^-1 e): the two signs cancel.
+        jacobian = pin.Jlog6(target.actInv(current)) @ jacobian
         damping = config.damping + config.error_damping * float(error @ error)
         step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping * eye, error)
         # Joints pressed against a limit cannot help: solve again without them, so the others do the work

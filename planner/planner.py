@@ -92,11 +92,12 @@ class MotionPlanner:
         ik = solve_ik(self.robot, target_tcp, start, rng, self.checker.is_free, self.config.ik)
         if ik.joints is None:
             nearest = min(ik.colliding, key=lambda q: float(np.abs(q - start).sum()))
+            hint = "" if target_object else ", or name the approached object as target_object"
             raise TargetInCollisionError(
                 f"target tcp pose at {np.round(target_tcp[:3, 3], 3).tolist()} m is reachable but all "
                 f"{len(ik.colliding)} IK solutions found are in collision (nearest: "
-                f"{self.checker.describe_collisions(nearest)}); move the target away from the obstacle, raise the "
-                "standoff, or name the approached object as target_object"
+                f"{self.checker.describe_collisions(nearest)}); move the target away from the obstacle or raise the "
+                f"standoff{hint}"
             )
         goal = ik.joints
         ik_done = time.perf_counter()
