@@ -4,14 +4,17 @@ from __future__ import annotations
 
 from v2f.errors import ConfigError
 from v2f.sim.tasks.base import REGION_NAMES, REGIONS, VARIANT_NAMES, Monitor, Task, TaskInstance
-from v2f.sim.tasks.expert import Expert, ExpertConfig
 from v2f.sim.tasks.clean import CleanVaseExpert, CleanVaseTask, CleanWhiteboardExpert, CleanWhiteboardTask
+from v2f.sim.tasks.expert import Expert, ExpertConfig
+from v2f.sim.tasks.insertion import InsertionExpert, InsertTask, PlugTask
 from v2f.sim.tasks.press import PressExpert, PressTask
 from v2f.sim.tasks.stamp import StampExpert, StampTask
 
 TASKS: dict[str, tuple[type[Task], type[Expert]]] = {
     "stamp": (StampTask, StampExpert),
+    "plug": (PlugTask, InsertionExpert),
     "press": (PressTask, PressExpert),
+    "insert": (InsertTask, InsertionExpert),
     "clean_whiteboard": (CleanWhiteboardTask, CleanWhiteboardExpert),
     "clean_vase": (CleanVaseTask, CleanVaseExpert),
 }

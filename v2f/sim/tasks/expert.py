@@ -41,15 +41,15 @@ class ExpertConfig:
 
 
 def tool_orientation(normal: np.ndarray, yaw: float) -> np.ndarray:
-    """Quaternion of a tcp whose z axis points into the surface (along -normal), turned by `yaw`."""
-    z = -np.asarray(normal, float) / np.linalg.norm(normal)
+    """Quaternion of a tcp whose z axis points into the surface (along -normal) and whose x axis is
+    turned by `yaw` counter-clockwise about the normal (for an upward normal: the world yaw)."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    z = -n
     reference = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     x = reference - z * (reference @ z)
     x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    c, s = np.cos(yaw), np.sin(yaw)
-    x, y = c * x + s * y, -s * x + c * y
-    return quat_from_matrix(np.stack([x, y, z], axis=1))
+    x = np.cos(yaw) * x + np.sin(yaw) * np.cross(n, x)
+    return quat_from_matrix(np.stack([x, np.cross(z, x), z], axis=1))
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:

@@ -1,0 +1,270 @@
+"""`plug` and `insert`: push a connector held in the gripper into a socket with a small funnel.
+
+The socket's pose is perturbed (yaw and tilt: the "deflection"), and the handover is off by a
+few millimetres, more than the funnel captures for the USB-A-like `insert` (0.25 mm clearance):
+blind descent lands on the rim and jams, so the expert searches in a spiral while pressing, feels
+the drop into the funnel, then pushes home. Success is full insertion depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from v2f.geometry import Pose, quat_from_matrix
+from v2f.robot import Observation
+from v2f.sim.model import SCENE_CONAFFINITY, SCENE_CONTYPE, SceneObject
+from v2f.sim.tasks.base import COLOURS, REGIONS, Monitor, Task, TaskInstance, pick_colours, place_apart
+from v2f.sim.tasks.expert import (
+    STIFFNESS_N_PER_M,
+    Command,
+    Expert,
+    Script,
+    hold,
+    normal_force,
+    tool_orientation,
+)
+
+GRIPPER_TCP_Z = 0.095  # between the finger tips, in the tool frame
+FINGER_INNER_OPEN = 0.034  # finger inner face distance from the tool axis when open
+
+
+@dataclass(frozen=True)
+class Connector:
+    half: tuple[float, float, float]  # connector box half-sizes (x, y, along the tool)
+    clearance: float  # per side
+    depth: float  # cavity depth
+    chamfer: float  # funnel lip size
+    yaw_range: float
+    tilt_range: float
+
+
+CONNECTORS = {
+    "plug": Connector((0.010, 0.006, 0.02), 0.0006, 0.018, 0.002, 0.25, 0.05),
+    "insert": Connector((0.006, 0.00225, 0.016), 0.00025, 0.012, 0.0013, 0.15, 0.03),
+}
+SOCKET_WALL = 0.012
+
+
+class InsertionTask(Task):
+    tool = "gripper"
+    force_statistic = "peak"
+    force_limit_n = 40.0
+
+    def _sample(self, rng: np.random.Generator, seed: int, region: str, variant: str) -> TaskInstance:
+        spec = CONNECTORS[self.name]
+        n_sockets = int(rng.integers(1, 3))
+        xy = place_apart(rng, REGIONS[region], n_sockets, min_distance=0.12, margin=0.04)
+        colours = pick_colours(rng, n_sockets)
+        yaw = float(rng.uniform(-spec.yaw_range, spec.yaw_range))
+        tilt_x, tilt_y = rng.uniform(-spec.tilt_range, spec.tilt_range, 2)
+        friction = 0.5 if variant == "seen" else float(rng.choice([0.3, 0.8]))
+        height = float(rng.uniform(0.03, 0.06))  # the socket block's top above the table
+        rotation = _socket_rotation(yaw, float(tilt_x), float(tilt_y))
+        x, y = xy[0]
+        base = np.array([x, y, 0.0])
+        top_centre = base + rotation @ np.array([0.0, 0.0, height])
+        objects = [
+            SceneObject(f"distractor{i}_socket", "box", (0.03, 0.03, 0.025), (dx, dy, 0.025),
+                        (np.cos(y_ / 2), 0, 0, np.sin(y_ / 2)), rgba=COLOURS[c])
+            for i, ((dx, dy), c, y_) in enumerate(zip(xy[1:], colours[1:], rng.uniform(-1, 1, n_sockets - 1)), 1)
+        ]
+        return TaskInstance(
+            task=self.name, tool=self.tool, seed=seed, region=region, variant=variant,
+            instruction=self.instruction(rng, colours[0]), target_colour=colours[0],
+            physical={"socket_yaw_rad": yaw, "socket_tilt_x_rad": float(tilt_x), "socket_tilt_y_rad": float(tilt_y),
+                      "socket_height_m": height, "friction": friction, "clearance_m": spec.clearance,
+                      "depth_m": spec.depth},
+            objects=tuple(objects), keypoint=top_centre, normal=rotation[:, 2], tool_yaw=yaw,
+            target_geoms=tuple(f"socket_{part}" for part in ("base", "n", "s", "e", "w")),
+            layout={"socket_base": base, "socket_rotation": rotation, "socket_colour": np.array(COLOURS[colours[0]])},
+        )
+
+    def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:
+        connector = CONNECTORS[self.name]
+        _add_socket(spec, instance, connector)
+        _add_connector(spec, connector)
+
+    def monitor(self, model: mujoco.MjModel, instance: TaskInstance) -> Monitor:
+        return InsertionMonitor(model, instance)
+
+
+def _socket_rotation(yaw: float, tilt_x: float, tilt_y: float) -> np.ndarray:
+    cy, sy, cx, sx, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(tilt_x), np.sin(tilt_x), np.cos(tilt_y), np.sin(tilt_y)
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    return rx @ ry @ rz
+
+
+def _add_socket(spec: mujoco.MjSpec, instance: TaskInstance, connector: Connector) -> None:
+    """A block with a rectangular cavity and a 45-degree funnel lip, built from boxes."""
+    rotation = instance.layout["socket_rotation"]
+    height = instance.physical["socket_height_m"]
+    body = spec.worldbody.add_body(name="socket", pos=list(instance.layout["socket_base"]),
+                                   quat=list(quat_from_matrix(rotation)))
+    hx, hy = connector.half[0] + connector.clearance, connector.half[1] + connector.clearance
+    wall, depth = SOCKET_WALL, connector.depth
+    rgba = list(instance.layout["socket_colour"])
+    friction = [instance.physical["friction"], 0.02, 0.001]
+
+    def box(name: str, half: tuple[float, float, float], pos: tuple[float, float, float], quat=(1, 0, 0, 0),
+            colour=rgba) -> None:
+        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos), quat=list(quat),
+                      rgba=colour, friction=friction, contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY)
+
+    floor = height - depth
+    box("socket_base", (hx + wall, hy + wall, floor / 2), (0, 0, floor / 2))
+    z = floor + depth / 2
+    box("socket_n", (hx + wall, wall / 2, depth / 2), (0, hy + wall / 2, z))
+    box("socket_s", (hx + wall, wall / 2, depth / 2), (0, -hy - wall / 2, z))
+    box("socket_e", (wall / 2, hy, depth / 2), (hx + wall / 2, 0, z))
+    box("socket_w", (wall / 2, hy, depth / 2), (-hx - wall / 2, 0, z))
+    c = connector.chamfer / np.sqrt(2)  # lips: square bars turned 45 degrees on the inner top edges
+    about_x = (np.cos(np.pi / 8), np.sin(np.pi / 8), 0, 0)
+    about_y = (np.cos(np.pi / 8), 0, np.sin(np.pi / 8), 0)
+    lip = (0.2, 0.2, 0.2, 1)
+    box("socket_lip_n", (hx + wall, c, c), (0, hy + connector.chamfer, height), about_x, lip)
+    box("socket_lip_s", (hx + wall, c, c), (0, -hy - connector.chamfer, height), about_x, lip)
+    box("socket_lip_e", (c, hy + wall, c), (hx + connector.chamfer, 0, height), about_y, lip)
+    box("socket_lip_w", (c, hy + wall, c), (-hx - connector.chamfer, 0, height), about_y, lip)
+
+
+def _add_connector(spec: mujoco.MjSpec, connector: Connector) -> None:
+    """The connector, held between the closed fingers (modelled as welded to the palm), tip = tcp."""
+    palm = spec.body("tool/tool")
+    half = connector.half
+    # Held near its back end so it sticks out past the finger tips by more than the socket is deep.
+    centre_z = GRIPPER_TCP_Z + half[2] - 0.008
+    palm.add_geom(name="connector", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=[0, 0, centre_z],
+                  mass=0.03, rgba=[0.85, 0.85, 0.8, 1], contype=2, conaffinity=1, friction=[0.5, 0.02, 0.001])
+    spec.site("tool/tcp").pos = [0, 0, centre_z + half[2]]
+
+
+def grip_closure(connector: Connector) -> float:
+    """Gripper command that brings the finger faces onto the connector's sides."""
+    return float(np.clip((FINGER_INNER_OPEN - connector.half[1]) / 0.04, 0.0, 1.0))
+
+
+class InsertionMonitor(Monitor):
+    """Success: the connector tip within 1.5 mm of the cavity floor, peak force under the limit."""
+
+    def __init__(self, model: mujoco.MjModel, instance: TaskInstance) -> None:
+        super().__init__(model, instance)
+        self.tcp = model.site("tool/tcp").id
+        self.best_depth = 0.0
+        self.peak_force = 0.0
+
+    def update(self, data: mujoco.MjData, wrench_tcp: np.ndarray) -> None:
+        self.peak_force = max(self.peak_force, float(np.linalg.norm(wrench_tcp[:3])))
+        rotation = self.instance.layout["socket_rotation"]
+        local = rotation.T @ (data.site_xpos[self.tcp] - self.instance.keypoint)
+        clearance = CONNECTORS[self.instance.task].clearance
+        half = CONNECTORS[self.instance.task].half
+        inside = abs(local[0]) <= clearance + 0.0005 and abs(local[1]) <= clearance + 0.0005
+        if inside and self._aligned(data, half):
+            self.best_depth = max(self.best_depth, float(-local[2]))
+
+    def _aligned(self, data: mujoco.MjData, half: tuple[float, float, float]) -> bool:
+        axis = data.site_xmat[self.tcp].reshape(3, 3)[:, 2]
+        return float(axis @ -self.instance.normal) > np.cos(0.1)
+
+    def success(self) -> bool:
+        depth = self.instance.physical["depth_m"]
+        return self.best_depth >= depth - 0.0015 and self.peak_force <= InsertionTask.force_limit_n
+
+    def summary(self) -> dict[str, float]:
+        return {"insertion_depth_m": self.best_depth, "peak_force_n": self.peak_force}
+
+
+class InsertionExpert(Expert):
+    """Touch the socket; if the connector did not drop into the funnel, spiral while pressing until
+    it does; then push it home with a bounded force."""
+
+    SEARCH_FORCE_N = 4.0
+    PUSH_FORCE_N = 10.0
+    SEARCH_SPEED = 0.02
+    SPIRAL_PITCH = 0.0012
+    MAX_SEARCH_RADIUS = 0.010
+
+    def script(self, obs: Observation) -> Script:
+        inst = self.instance
+        connector = CONNECTORS[inst.task]
+        grip = grip_closure(connector)
+        normal = inst.normal
+        start = yield from self.approach(obs, gripper=grip)
+        contact, touched = yield from self.descend_until_contact(start, normal, 0.02, 1.5, 0.08, gripper=grip)
+        if not touched:
+            return
+        rim = float(inst.keypoint @ normal)  # height of the socket top along its axis
+        obs = yield Command(contact, grip)
+
+        def height(o: Observation) -> float:
+            return float(o.tcp_pose.position @ normal)
+
+        rotation = inst.layout["socket_rotation"]
+        u, v = rotation[:, 0], rotation[:, 1]
+        centre = contact.position.copy()
+        floor = rim - connector.depth
+        theta = 0.0
+        target = contact
+        for _attempt in range(12):
+            # Spiral search while pressing lightly, until the tip sinks below the funnel lips' tops:
+            # into the funnel, or off their outer side (then the compliant push below finds no way
+            # down, and the search goes on).
+            depth = self.SEARCH_FORCE_N / STIFFNESS_N_PER_M
+            while height(obs) > rim + 0.6 * connector.chamfer:
+                radius = self.SPIRAL_PITCH * theta / (2 * np.pi)
+                if radius > self.MAX_SEARCH_RADIUS:
+                    return
+                theta += self.SEARCH_SPEED / 30.0 / max(radius, 0.0015)
+                offset = radius * (np.cos(theta) * u + np.sin(theta) * v)
+                target = Pose(centre + offset - normal * depth, contact.quaternion)
+                obs = yield Command(target, grip)
+                depth += 0.2 * (self.SEARCH_FORCE_N - normal_force(obs, normal)) / STIFFNESS_N_PER_M
+                depth = float(np.clip(depth, 0.0, 0.01))
+            # Push home, laterally compliant: the lateral target follows the connector, so the funnel
+            # and the cavity walls centre it; the axial force is bounded; stop at the floor.
+            for _ in range(45):
+                current = height(obs)
+                if current <= floor + 0.0004 or normal_force(obs, normal) > self.PUSH_FORCE_N + 4.0:
+                    break
+                lateral = obs.tcp_pose.position - normal * current
+                goal = max(floor, current - 0.02 / 30.0) - self.PUSH_FORCE_N / STIFFNESS_N_PER_M
+                target = Pose(lateral + normal * goal, contact.quaternion)
+                obs = yield Command(target, grip)
+            if height(obs) < rim - 0.5 * connector.depth:
+                break  # in: the rest of the way is only friction
+            # Caught on an edge, not in the cavity: ease off and go on searching.
+            for _ in range(3):
+                target = Pose(obs.tcp_pose.position + normal * 0.0015, contact.quaternion)
+                obs = yield Command(target, grip)
+            theta += 2 * np.pi * 0.5 / max(1.0, theta / (2 * np.pi))  # skip ahead past this spot
+        settled = Pose(obs.tcp_pose.position.copy(), contact.quaternion)
+        yield from hold(settled, 10, grip)
+
+
+class PlugTask(InsertionTask):
+    name = "plug"
+    instructions = (
+        "plug it into the {colour} socket",
+        "insert the plug into the {colour} socket",
+        "put the plug in the {colour} socket",
+        "connect the plug to the {colour} outlet",
+    )
+
+
+class InsertTask(InsertionTask):
+    name = "insert"
+    instructions = (
+        "insert the usb stick into the {colour} port",
+        "plug the usb into the {colour} port",
+        "put the usb connector in the {colour} port",
+        "insert the usb into the {colour} socket",
+    )
+
+
+__all__ = ["InsertExpert", "InsertTask", "InsertionExpert", "PlugTask", "tool_orientation"]
+InsertExpert = InsertionExpert
