@@ -123,8 +123,12 @@ def train_policy(
     progress: bool = True,
     preset: str | None = None,
     variant: str | None = None,
+    until_step: int | None = None,
 ) -> TrainResult:
-    """Train ForceFlow on a v2f-demos store, checkpointing to `out_dir/checkpoint.pt` and logging `metrics.csv`."""
+    """Train ForceFlow on a v2f-demos store, checkpointing to `out_dir/checkpoint.pt` and logging `metrics.csv`.
+
+    `until_step` stops early (checkpointed, resumable) without changing the schedule, which `max_steps` sets.
+    """
     started = time.perf_counter()
     proc = _start_process(device)
     out_dir = Path(out_dir)
@@ -153,6 +157,7 @@ def train_policy(
         scheduler.load_state_dict(previous.train_state["scheduler"])
         step = previous.step
     wrapped = DistributedDataParallel(model) if proc.world > 1 else model
+    stop = min(train.max_steps, until_step) if until_step is not None else train.max_steps
 
     def save() -> Path:
         return save_checkpoint(
@@ -175,7 +180,7 @@ def train_policy(
 
     metrics = _MetricsLog(out_dir / METRICS_FILE) if proc.main else None
     loader = torch.utils.data.DataLoader(
-        _Batches(windows, train, proc.rank, step, train.max_steps),
+        _Batches(windows, train, proc.rank, step, stop),
         batch_size=None,
         num_workers=train.num_workers,
         persistent_workers=False,
@@ -201,7 +206,7 @@ def train_policy(
         window_norm += float(grad_norm)
         window_steps += 1
         bar.update(1)
-        if step % train.log_every == 0 or step == train.max_steps:
+        if step % train.log_every == 0 or step == stop:
             mean = torch.tensor([window_loss / window_steps, window_norm / window_steps])
             if proc.world > 1:
                 dist.all_reduce(mean)
@@ -219,7 +224,7 @@ def train_policy(
                 )
             bar.set_postfix(loss=f"{last_loss:.4f}")
             window_loss, window_norm, window_start, window_steps = 0.0, 0.0, time.perf_counter(), 0
-        if proc.main and (step % train.checkpoint_every == 0 or step == train.max_steps):
+        if proc.main and (step % train.checkpoint_every == 0 or step == stop):
             path = save()
     bar.close()
     if proc.main and not path.is_file():  # resumed at or past max_steps: nothing ran, keep a checkpoint anyway

@@ -10,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
+import torch
 import zarr
 
 HEIGHT, WIDTH = 240, 320
@@ -136,3 +138,13 @@ def tiny_train(**overrides):
     values = dict(batch_size=8, max_steps=4, lr=1e-3, warmup_steps=2, checkpoint_every=2, log_every=2, ema_decay=0.9)
     values.update(overrides)
     return TrainConfig(**values)
+
+
+@pytest.fixture
+def one_thread():
+    """Run a test on one intra-op thread: on a shared 2-core machine two OpenMP threads stall each other
+    behind other processes (measured here: 25x slower), and results stay bit-reproducible."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

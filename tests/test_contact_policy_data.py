@@ -5,12 +5,14 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from contact_policy_stores import TOOL_DOWN, tiny_config, write_store
+from contact_policy_stores import TOOL_DOWN, one_thread, tiny_config, write_store  # noqa: F401  (fixture)
 
 from contact_policy import frames
 from contact_policy.dataset import DemoWindows
 from contact_policy.errors import DatasetError
 from contact_policy.normalizer import MinMax, Normalizer, images_to_unit_range
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -1,9 +1,13 @@
 """Rectified flow: the Euler sampler, the training target, and recovery of a bimodal distribution."""
 
+import pytest
 import torch
 import torch.nn as nn
+from contact_policy_stores import one_thread  # noqa: F401  (fixture)
 
 from contact_policy import flow
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_euler_follows_a_constant_field_exactly():
