@@ -65,15 +65,42 @@ class Waypoint:
 
 
 def robust_depth(depth: np.ndarray, u: float, v: float, window: int = 7, tolerance_m: float = 0.01) -> float:
-    """Depth (m) at (u, v): the median over the valid depths of the surface under the pixel.
+    """Depth (m) at (u, v) from the valid depths of the surface under the pixel.
 
     Within a `window` x `window` patch, holes (0, NaN, inf) are ignored; the surface is the one of
     the valid depths nearest to (u, v) (the smallest ring around it with any valid depth), and only
     depths within `tolerance_m` (growing 1 % per metre of range) of it count, so a pixel near an
-    object's edge takes the object's depth rather than a blend with the background behind it.
+    object's edge takes the object's depth rather than a blend with the background behind it. The
+    statistic is a robust plane fit over those depths evaluated at (u, v) (their median when too
+    few), so it stays exact on slanted faces and fills a hole under the pixel.
     """
-    _, _, used = _surface_patch(depth, u, v, window, tolerance_m)
-    return float(np.median(used))
+    rows, cols, used = _surface_patch(depth, u, v, window, tolerance_m)
+    return _plane_depth(rows, cols, used, u, v)
+
+
+def _plane_depth(rows: np.ndarray, cols: np.ndarray, depths: np.ndarray, u: float, v: float) -> float:
+    """Depth at (u, v) of the plane through the surface pixels, else their median.
+
+    Inverse depth is exactly linear in (u, v) over a plane, so a least-squares fit of 1/z (with
+    one pass of outlier rejection) is unbiased on a slanted face, where the median of a window
+    that the face's edge cuts is not.
+    """
+    median = float(np.median(depths))
+    if depths.size < 6 or np.ptp(rows) == 0 or np.ptp(cols) == 0:
+        return median
+    design = np.stack([cols - u, rows - v, np.ones_like(depths)], axis=1)
+    inverse = 1.0 / depths
+    keep = np.ones(depths.size, bool)
+    for _ in range(2):
+        coefficients, *_ = np.linalg.lstsq(design[keep], inverse[keep], rcond=None)
+        residual = np.abs(design @ coefficients - inverse)
+        scale = 1.4826 * np.median(residual[keep]) + 1e-12
+        keep = residual <= 3 * scale
+        if keep.sum() < 6:
+            return median
+    estimate = 1.0 / coefficients[2] if coefficients[2] > 0 else np.inf
+    # A fit that extrapolates beyond the depths it saw is not trusted.
+    return float(estimate) if depths.min() - 1e-3 <= estimate <= depths.max() + 1e-3 else median
 
 
 def surface_normal(

@@ -2,12 +2,13 @@
 
 An image encoder (strided convolutions to 1/16) and an instruction encoder (hashed word and
 character-trigram embeddings, attention-pooled) feed a heatmap decoder (upsampling back to 1/4
-with skips; the instruction modulates every decoder stage and the deepest encoder stages by
-FiLM). The heatmap's soft-argmax is the point. Nothing in the network knows absolute image
-position (no fully connected layer over space, no coordinate channels), so a target that it
-recognises is found wherever it stands; training adds the augmentation that teaches it so
-(pointing/keypoint_training.py). It answers through the `Pointer` interface and, for serving,
-in the Embodied-R1 text format.
+with skips). The instruction modulates the encoder from 1/4 down and every decoder stage by
+FiLM; modulating early (at 1/4, where colour is still local) makes it learn which object is
+meant several times faster than modulating the deep stages only. The heatmap's soft-argmax is
+the point. Nothing in the network knows absolute image position (no fully connected layer over
+space, no coordinate channels), so a target that it recognises is found wherever it stands;
+training adds the augmentation that teaches it so (pointing/keypoint_training.py). It answers
+through the `Pointer` interface and, for serving, in the Embodied-R1 text format.
 """
 
 from __future__ import annotations
@@ -165,7 +166,7 @@ class KeypointHead(nn.Module):
         self.stage2 = nn.Sequential(_conv(c1, c2, stride=2), _conv(c2, c2))  # 1/4
         self.stage3 = nn.Sequential(_conv(c2, c3, stride=2), _conv(c3, c3))  # 1/8
         self.stage4 = nn.Sequential(_conv(c3, c4, stride=2), _conv(c4, c4))  # 1/16
-        self.film3, self.film4 = FiLM(t, c3), FiLM(t, c4)
+        self.film2, self.film3, self.film4 = FiLM(t, c2), FiLM(t, c3), FiLM(t, c4)
         self.lateral3 = nn.Conv2d(c4, c3, 1)
         self.decode3 = _conv(c3, c3)
         self.film_d3 = FiLM(t, c3)
@@ -180,7 +181,7 @@ class KeypointHead(nn.Module):
         """images (B, 3, H, W) float in 0..1 -> logits (B, ceil(H/4), ceil(W/4))."""
         text = self.text(ids, mask)
         x = (images - self.mean) / self.std
-        f2 = self.stage2(self.stem(x))
+        f2 = self.film2(self.stage2(self.stem(x)), text)
         f3 = self.film3(self.stage3(f2), text)
         f4 = self.film4(self.stage4(f3), text)
         up3 = F.interpolate(self.lateral3(f4), size=f3.shape[-2:], mode="bilinear", align_corners=False)

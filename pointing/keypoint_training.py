@@ -70,7 +70,7 @@ class TrainConfig:
 
 TRAIN_PRESETS = {
     "default": TrainConfig(),
-    "quick": TrainConfig(head="small", steps=400, batch_size=12, crop=(160, 128)),
+    "quick": TrainConfig(head="small", steps=400, batch_size=12, crop=(160, 128), lr=5e-3),
 }
 
 # Words that add nothing to what to point at; inserting them teaches the instruction encoder to

@@ -41,7 +41,9 @@ class SceneRenderer:
         )
         world = WorldConfig(objects=objects, image_width=width, image_height=height)
         self.robot = SimRobot(SimConfig(world=world))
-        self.geoms = {(i, shape): self.robot.model.geom(f"obj{i}_{shape}").id for i in range(N_OBJECTS) for shape in SHAPES}
+        self.geoms = {
+            (i, shape): self.robot.model.geom(f"obj{i}_{shape}").id for i in range(N_OBJECTS) for shape in SHAPES
+        }
 
     def close(self) -> None:
         self.robot.close()
@@ -67,7 +69,7 @@ class SceneRenderer:
         camera = observation.fixed_camera
         target_geom = self.geoms[(0, shapes[0])]
         keypoint = np.array([*positions[0], 2 * SHAPES[shapes[0]][-1]])
-        (u, v), = project_points(keypoint[None], camera.intrinsics, camera.base_from_camera)
+        ((u, v),) = project_points(keypoint[None], camera.intrinsics, camera.base_from_camera)
         template = str(rng.choice(templates))
         return PointingSample(
             image=observation.rgb_fixed,

@@ -1,0 +1,100 @@
+"""Robust depth, surface normals and waypoints on rendered scenes: holes, edges and tilted faces."""
+
+import numpy as np
+import pytest
+
+from pointing.deprojection import (
+    DeprojectionError,
+    deproject_waypoint,
+    project_points,
+    robust_depth,
+    surface_normal,
+)
+from pointing.records import Pixel
+from v2f.sim.model import SceneObject, WorldConfig
+from v2f.sim.robot import SimConfig, SimRobot
+
+TILT = np.deg2rad(25.0)
+# A box tilted about the base x axis, a flat box, nothing else but the table.
+OBJECTS = (
+    SceneObject(
+        "tilted", "box", (0.05, 0.05, 0.01), (0.45, -0.15, 0.04), quaternion=(np.cos(TILT / 2), np.sin(TILT / 2), 0, 0)
+    ),
+    SceneObject("flat", "box", (0.04, 0.04, 0.03), (0.50, 0.15, 0.03)),
+)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    robot = SimRobot(SimConfig(world=WorldConfig(objects=OBJECTS)))
+    observation = robot.observe()
+    robot.close()
+    camera = observation.fixed_camera
+    return observation.depth_fixed, camera.intrinsics, camera.base_from_camera
+
+
+def _pixel(point, K, pose) -> Pixel:
+    ((u, v),) = project_points(np.asarray(point)[None], K, pose)
+    return Pixel(float(u), float(v))
+
+
+def _true_depth(point, pose) -> float:
+    return float((np.asarray(point) - pose[:3, 3]) @ pose[:3, 2])
+
+
+def test_waypoint_on_the_table_and_on_a_box_top(scene):
+    depth, K, pose = scene
+    for point, normal in [((0.40, 0.05, 0.0), (0, 0, 1)), ((0.50, 0.15, 0.06), (0, 0, 1))]:
+        waypoint = deproject_waypoint(_pixel(point, K, pose), depth, K, pose)
+        assert np.linalg.norm(waypoint.position - point) < 0.003
+        assert np.degrees(np.arccos(np.clip(waypoint.normal @ normal, -1, 1))) < 3.0
+
+
+def test_normal_of_a_tilted_face_points_out_of_it(scene):
+    depth, K, pose = scene
+    centre = np.array([0.45, -0.15, 0.04])
+    face_normal = np.array([0.0, -np.sin(TILT), np.cos(TILT)])  # the box's local z after the tilt about x
+    top = centre + 0.01 * face_normal
+    normal = surface_normal(depth, *_pixel(top, K, pose).to_json(), K, pose)
+    assert np.degrees(np.arccos(np.clip(normal @ face_normal, -1, 1))) < 4.0
+
+
+def test_robust_depth_ignores_holes_around_and_under_the_pixel(scene):
+    depth, K, pose = scene
+    point = (0.40, 0.05, 0.0)
+    pixel = _pixel(point, K, pose)
+    holed = depth.copy()
+    row, col = int(round(pixel.v)), int(round(pixel.u))
+    holed[row - 2 : row + 3, col - 2 : col + 3] = 0.0  # a 5x5 hole centred on the pixel
+    holed[row - 3, col + 3] = np.nan
+    assert abs(robust_depth(holed, pixel.u, pixel.v, window=9) - _true_depth(point, pose)) < 0.003
+    with pytest.raises(DeprojectionError, match="depth hole"):
+        robust_depth(holed, pixel.u, pixel.v, window=3)
+
+
+def test_robust_depth_at_an_edge_takes_the_surface_under_the_pixel(scene):
+    """Just inside the flat box's top edge the window also sees the table far behind: a plain
+    median over the window would blend the two surfaces."""
+    depth, K, pose = scene
+    inside = (0.50, 0.15 - 0.035, 0.06)  # 5 mm from the edge of the top face
+    pixel = _pixel(inside, K, pose)
+    assert abs(robust_depth(depth, pixel.u, pixel.v, window=9) - _true_depth(inside, pose)) < 0.004
+    row, col = int(round(pixel.v)), int(round(pixel.u))
+    patch = depth[row - 4 : row + 5, col - 4 : col + 5]
+    assert patch.max() - patch.min() > 0.03  # the window really straddles the edge
+
+
+def test_bad_pixels_and_empty_depth_are_clear_errors(scene):
+    depth, K, pose = scene
+    with pytest.raises(DeprojectionError, match="outside the 320x240 image"):
+        deproject_waypoint(Pixel(320.0, 10.0), depth, K, pose)
+    with pytest.raises(DeprojectionError, match="outside"):
+        robust_depth(depth, float("nan"), 10.0)
+    with pytest.raises(DeprojectionError, match="depth hole"):
+        deproject_waypoint(Pixel(100.0, 100.0), np.zeros_like(depth), K, pose)
+    sparse = np.zeros_like(depth)
+    sparse[100, 100] = sparse[101, 101] = 1.0
+    with pytest.raises(DeprojectionError, match="too few"):
+        surface_normal(sparse, 100.0, 100.0, K, pose)
+    with pytest.raises(DeprojectionError, match="odd"):
+        robust_depth(depth, 100.0, 100.0, window=4)

@@ -1,0 +1,109 @@
+"""The keypoint head: translation equivariance, checkpoints, augmentation, and a trained head that
+finds targets in the half of the table it never saw, also under unseen phrasings."""
+
+import random
+
+import numpy as np
+import pytest
+import torch
+from pointing_scenes import UNSEEN_TEMPLATES, SceneRenderer
+
+from pointing.errors import CheckpointError, PointingError
+from pointing.evaluation import evaluate_pointer, rephraser
+from pointing.formats import FORMATS
+from pointing.keypoint_head import (
+    PRESETS,
+    KeypointHead,
+    KeypointHeadConfig,
+    KeypointPointer,
+    encode_instructions,
+    load_checkpoint,
+    save_checkpoint,
+)
+from pointing.keypoint_training import Example, TrainConfig, augment, train_keypoint_head
+
+
+def test_heatmap_is_translation_equivariant():
+    """Shifting the content by a multiple of the deepest stride shifts the heatmap exactly, away
+    from the borders: nothing in the network knows where in the image it looks."""
+    torch.manual_seed(0)
+    model = KeypointHead(PRESETS["tiny"]).eval()
+    content = torch.rand(3, 64, 64)
+    shift = 32  # pixels, a multiple of 16
+    images = torch.zeros(2, 3, 256, 256)
+    images[0, :, 96:160, 96:160] = content
+    images[1, :, 96 + shift : 160 + shift, 96 + shift : 160 + shift] = content
+    ids, mask = encode_instructions(["press the red box"] * 2, model.config)
+    with torch.no_grad():
+        logits = model(images, ids, mask)
+    cells = shift // 4
+    interior = slice(20, 36)  # heatmap cells far from the image border in both images
+    shifted = slice(20 + cells, 36 + cells)
+    torch.testing.assert_close(logits[1, shifted, shifted], logits[0, interior, interior], atol=1e-4, rtol=1e-4)
+
+
+def test_checkpoints_round_trip_and_refuse_another_config(tmp_path):
+    model = KeypointHead(PRESETS["tiny"]).eval()
+    save_checkpoint(model, tmp_path / "head", training={"note": "test"})
+    loaded = load_checkpoint(tmp_path / "head", expected=PRESETS["tiny"])
+    image = np.random.default_rng(0).integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    assert KeypointPointer(loaded).point(image, "tap the box") == KeypointPointer(model).point(image, "tap the box")
+    with pytest.raises(CheckpointError, match=r"channels \(\(8, 16, 24, 32\) in the checkpoint"):
+        load_checkpoint(tmp_path / "head", expected=KeypointHeadConfig())
+    with pytest.raises(CheckpointError, match="not a keypoint head checkpoint"):
+        load_checkpoint(tmp_path / "missing")
+
+
+def test_pointer_answers_in_the_embodied_r1_format_and_refuses_bad_input():
+    pointer = KeypointPointer(KeypointHead(PRESETS["tiny"]))
+    image = np.random.default_rng(1).integers(0, 256, (120, 160, 3), dtype=np.uint8)
+    (pixel,) = pointer.point(image, "press the blue cylinder")
+    assert 0 <= pixel.u <= 159 and 0 <= pixel.v <= 119
+    (parsed,) = FORMATS["embodied-r1"].parse(pointer.answer(image, "press the blue cylinder"), 160, 120)
+    assert abs(parsed.u - pixel.u) <= 0.5 and abs(parsed.v - pixel.v) <= 0.5
+    with pytest.raises(PointingError, match="uint8 RGB"):
+        pointer.point(image.astype(np.float32), "press the blue cylinder")
+    with pytest.raises(PointingError, match="no words"):
+        pointer.point(image, "  ?! ")
+
+
+def test_augmentation_carries_the_target_with_the_image_and_swaps_sides_on_flips():
+    image = np.full((120, 160, 3), 90, np.uint8)
+    image[40:43, 100:103] = (255, 0, 0)  # a red dot centred on pixel (101, 41)
+    example = Example(image, "press the left button", np.array([[101.0, 41.0]]))
+    config = TrainConfig(crop=(96, 80), colour_jitter=0.0, word_dropout=0.0, filler_prob=0.0, scale_range=(1.0, 1.0))
+    rng = random.Random(0)
+    sides = set()
+    for _ in range(40):
+        warped, points, instruction = augment(example, rng, config)
+        assert warped.shape == (80, 96, 3)
+        u, v = points[0]
+        assert 0 <= u < 96 and 0 <= v < 80
+        r, g, b = warped[int(round(v)), int(round(u))].astype(int)
+        assert r > 200 and g < 60 and b < 60
+        sides.add(instruction)
+    assert sides == {"press the left button", "press the right button"}
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    renderer = SceneRenderer()
+    train = [renderer.sample(seed, "train") for seed in range(80)]
+    ood = [renderer.sample(1000 + seed, "ood") for seed in range(30)]
+    renderer.close()
+    return train, ood
+
+
+def test_a_head_trained_on_one_half_of_the_table_finds_targets_in_the_other(scenes):
+    train, ood = scenes
+    assert all(s.target.u < 160 for s in train) and all(s.target.u > 160 for s in ood)  # disjoint image halves
+    examples = [Example(s.image, s.instruction, np.array([[s.target.u, s.target.v]])) for s in train]
+    config = TrainConfig(head="small", steps=300, batch_size=12, crop=(160, 128), lr=5e-3, threads=1)
+    model, _ = train_keypoint_head(examples, config)
+    pointer = KeypointPointer(model)
+    for rephrase in (None, rephraser({t: UNSEEN_TEMPLATES for t in ("touch_box", "touch_cylinder")}, seed=0)):
+        results = evaluate_pointer(pointer, ood, rephrase=rephrase)
+        in_mask = sum(r.in_mask_rate * r.n for r in results) / sum(r.n for r in results)
+        assert in_mask >= 0.9, results
+        assert all(r.median_px_error <= 2.0 for r in results), results
+        assert all(r.median_3d_error_m <= 0.01 for r in results), results
