@@ -11,6 +11,11 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+# Import torch's compiler stack (and with it triton) before anything renders: triton's bundled
+# LLVM crashes the process when it is loaded after Mesa's EGL has made a context, and torch loads
+# it lazily (creating an optimizer, importing torchvision.models, ...).
+import torch._dynamo  # noqa: F401
+
 from pointing.deprojection import deproject_pixel, project_points
 from pointing.evaluation import PointingSample
 from pointing.records import Pixel
