@@ -66,10 +66,10 @@ def run_episode(
     instance: TaskInstance,
     controller: Controller,
     sim_config: SimConfig | None = None,
-    max_seconds: float = 25.0,
+    max_seconds: float | None = None,
     record: bool = True,
 ) -> EpisodeRecord:
-    """Reset a world for `instance`, run `controller` until it is done (or time runs out)."""
+    """Reset a world for `instance`, run `controller` until it is done or the task's time is up."""
     base = sim_config or SimConfig()
     config = replace(base, world=replace(instance.world(), physics_hz=base.world.physics_hz),
                      scene_hook=lambda spec: task.build(spec, instance))
@@ -81,7 +81,7 @@ def run_episode(
         if config.render:
             _first_frame(robot, instance, obs, episode)
         wrenches = []
-        for _ in range(int(max_seconds * robot.control_hz)):
+        for _ in range(int((max_seconds or task.episode_seconds) * robot.control_hz)):
             command = controller.act(obs)
             if record:
                 _record_step(episode, obs, command, record_images=config.render)

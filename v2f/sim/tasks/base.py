@@ -107,6 +107,7 @@ class Task(ABC):
     force_statistic: Literal["peak", "mean"]
     force_limit_n: float  # the safety limit: a policy that exceeds it has failed
     instructions: tuple[str, ...]  # templates with {colour}
+    episode_seconds: float = 25.0  # time limit of an episode
 
     def sample(self, seed: int, region: str = "train", variant: str = "seen") -> TaskInstance:
         if region not in REGIONS:

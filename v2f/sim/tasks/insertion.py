@@ -45,11 +45,12 @@ CONNECTORS = {
     "plug": Connector((0.010, 0.006, 0.02), 0.0006, 0.018, 0.002, 0.25, 0.05),
     "insert": Connector((0.006, 0.00225, 0.016), 0.00025, 0.012, 0.0013, 0.15, 0.03),
 }
-SOCKET_WALL = 0.012
+SOCKET_WALL = 0.022  # wide enough that the search never slides off the block
 
 
 class InsertionTask(Task):
     tool = "gripper"
+    episode_seconds = 40.0  # the search can take a while
     force_statistic = "peak"
     force_limit_n = 40.0
 
@@ -186,8 +187,8 @@ class InsertionExpert(Expert):
     SEARCH_FORCE_N = 4.0
     PUSH_FORCE_N = 10.0
     SEARCH_SPEED = 0.02
-    SPIRAL_PITCH = 0.0012
-    MAX_SEARCH_RADIUS = 0.010
+    SPIRAL_PITCH = 0.0012  # below the funnel's capture width, with room for the tool's lag
+    MAX_SEARCH_RADIUS = 0.014
 
     def script(self, obs: Observation) -> Script:
         inst = self.instance
@@ -210,12 +211,14 @@ class InsertionExpert(Expert):
         floor = rim - connector.depth
         theta = 0.0
         target = contact
-        for _attempt in range(12):
+        for attempt in range(40):  # bounded anyway by the search radius
             # Spiral search while pressing lightly, until the tip sinks below the funnel lips' tops:
             # into the funnel, or off their outer side (then the compliant push below finds no way
             # down, and the search goes on).
             depth = self.SEARCH_FORCE_N / STIFFNESS_N_PER_M
-            while height(obs) > rim + 0.6 * connector.chamfer:
+            moved = 0  # after a stall, slide on for a while before looking for the next dip
+            while moved < (0 if attempt == 0 else 15) or height(obs) > rim + 0.6 * connector.chamfer:
+                moved += 1
                 radius = self.SPIRAL_PITCH * theta / (2 * np.pi)
                 if radius > self.MAX_SEARCH_RADIUS:
                     return
@@ -227,11 +230,18 @@ class InsertionExpert(Expert):
                 depth = float(np.clip(depth, 0.0, 0.01))
             # Push home, laterally compliant: the lateral target follows the connector, so the funnel
             # and the cavity walls centre it; the axial force is bounded; stop at the floor.
-            for _ in range(45):
+            heights: list[float] = []
+            for k in range(90):
                 current = height(obs)
+                heights.append(current)
                 if current <= floor + 0.0004 or normal_force(obs, normal) > self.PUSH_FORCE_N + 4.0:
                     break
+                stalled = len(heights) > 8 and heights[-9] - current < 0.0003
+                if stalled and current > rim + 0.3 * connector.chamfer:
+                    break  # stalled on the lips or the block's top: not at the entrance
                 lateral = obs.tcp_pose.position - normal * current
+                if stalled:  # jammed at the entrance: wiggle while pushing
+                    lateral = lateral + 0.0004 * (np.sin(0.9 * k) * u + np.cos(1.3 * k) * v)
                 goal = max(floor, current - 0.02 / 30.0) - self.PUSH_FORCE_N / STIFFNESS_N_PER_M
                 target = Pose(lateral + normal * goal, contact.quaternion)
                 obs = yield Command(target, grip)
@@ -241,7 +251,6 @@ class InsertionExpert(Expert):
             for _ in range(3):
                 target = Pose(obs.tcp_pose.position + normal * 0.0015, contact.quaternion)
                 obs = yield Command(target, grip)
-            theta += 2 * np.pi * 0.5 / max(1.0, theta / (2 * np.pi))  # skip ahead past this spot
         settled = Pose(obs.tcp_pose.position.copy(), contact.quaternion)
         yield from hold(settled, 10, grip)
 
