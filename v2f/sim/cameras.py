@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import mujoco
 import numpy as np
 from mujoco import gl_context
+
+# Triton (pulled in by torch and torchvision) bundles its own LLVM, which segfaults when it is
+# loaded after Mesa's llvmpipe has started; so load it first when it is installed (about 0.2 s).
+if importlib.util.find_spec("triton") is not None:
+    import triton  # noqa: F401
 
 from v2f.geometry import MUJOCO_TO_OPENCV_CAMERA
 from v2f.robot import CameraInfo

@@ -71,8 +71,11 @@ def run_episode(
 ) -> EpisodeRecord:
     """Reset a world for `instance`, run `controller` until it is done or the task's time is up."""
     base = sim_config or SimConfig()
-    config = replace(base, world=replace(instance.world(), physics_hz=base.world.physics_hz),
-                     scene_hook=lambda spec: task.build(spec, instance))
+    config = replace(
+        base,
+        world=replace(instance.world(), physics_hz=base.world.physics_hz),
+        scene_hook=lambda spec: task.build(spec, instance),
+    )
     robot = SimRobot(config)
     try:
         obs = robot.reset(seed=instance.seed)

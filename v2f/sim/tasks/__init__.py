@@ -34,6 +34,16 @@ def make_expert(instance: TaskInstance, seed: int, config: ExpertConfig | None =
 
 
 __all__ = [
-    "REGIONS", "REGION_NAMES", "TASKS", "TASK_NAMES", "VARIANT_NAMES", "Expert", "ExpertConfig", "Monitor", "Task",
-    "TaskInstance", "make_expert", "make_task",
+    "REGIONS",
+    "REGION_NAMES",
+    "TASKS",
+    "TASK_NAMES",
+    "VARIANT_NAMES",
+    "Expert",
+    "ExpertConfig",
+    "Monitor",
+    "Task",
+    "TaskInstance",
+    "make_expert",
+    "make_task",
 ]

@@ -120,7 +120,7 @@ class Task(ABC):
     @abstractmethod
     def _sample(self, rng: np.random.Generator, seed: int, region: str, variant: str) -> TaskInstance: ...
 
-    def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:
+    def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:  # noqa: B027 (optional hook)
         """Add what primitives cannot express (sprung parts, tool variants). Default: nothing."""
 
     @abstractmethod

@@ -164,27 +164,66 @@ class CleanWhiteboardTask(Task):
             name = "target" if i == 0 else f"distractor{i}"
             board_yaw = yaw if i == 0 else float(rng.uniform(-0.35, 0.35))
             quat = (np.cos(board_yaw / 2), 0.0, 0.0, np.sin(board_yaw / 2))
-            objects.append(SceneObject(f"{name}_board", "box", BOARD_HALF, (x, y, BOARD_HALF[2]), quat,
-                                       rgba=(0.97, 0.97, 0.97, 1), friction=0.5))
-            objects.append(SceneObject(f"{name}_frame", "box", (BOARD_HALF[0] + 0.012, BOARD_HALF[1] + 0.012, 0.004),
-                                       (x, y, 0.004), quat, rgba=COLOURS[colour]))
+            objects.append(
+                SceneObject(
+                    f"{name}_board",
+                    "box",
+                    BOARD_HALF,
+                    (x, y, BOARD_HALF[2]),
+                    quat,
+                    rgba=(0.97, 0.97, 0.97, 1),
+                    friction=0.5,
+                )
+            )
+            objects.append(
+                SceneObject(
+                    f"{name}_frame",
+                    "box",
+                    (BOARD_HALF[0] + 0.012, BOARD_HALF[1] + 0.012, 0.004),
+                    (x, y, 0.004),
+                    quat,
+                    rgba=COLOURS[colour],
+                )
+            )
         x, y = xy[0]
         rotation = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
         marks = _sample_points(rng, int(rng.integers(8, 15)), MARK_AREA_HALF, 0.016)
         top = 2 * BOARD_HALF[2]
         for k, (mx, my) in enumerate(marks):
             wx, wy = np.array([x, y]) + rotation @ np.array([mx, my])
-            objects.append(SceneObject(f"mark{k}", "box", (MARK_HALF, MARK_HALF, 0.0002), (wx, wy, top + 0.0002),
-                                       (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)), rgba=INK, collide=False))
+            objects.append(
+                SceneObject(
+                    f"mark{k}",
+                    "box",
+                    (MARK_HALF, MARK_HALF, 0.0002),
+                    (wx, wy, top + 0.0002),
+                    (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)),
+                    rgba=INK,
+                    collide=False,
+                )
+            )
         layout["board_centre"] = np.array([x, y, top])
         layout["board_axes"] = np.array([[np.cos(yaw), np.sin(yaw), 0.0], [-np.sin(yaw), np.cos(yaw), 0.0]])
-        physical = {**_sample_eraser(rng, variant), "marks": float(len(marks)), "board_yaw_rad": yaw,
-                    "force_limit_n": self.force_limit_n}
+        physical = {
+            **_sample_eraser(rng, variant),
+            "marks": float(len(marks)),
+            "board_yaw_rad": yaw,
+            "force_limit_n": self.force_limit_n,
+        }
         return TaskInstance(
-            task=self.name, tool=self.tool, seed=seed, region=region, variant=variant,
-            instruction=self.instruction(rng, colours[0]), target_colour=colours[0], physical=physical,
-            objects=tuple(objects), keypoint=np.array([x, y, top]), normal=np.array([0.0, 0.0, 1.0]),
-            tool_yaw=yaw + np.pi / 2, target_geoms=("target_board", *[f"mark{k}" for k in range(len(marks))]),
+            task=self.name,
+            tool=self.tool,
+            seed=seed,
+            region=region,
+            variant=variant,
+            instruction=self.instruction(rng, colours[0]),
+            target_colour=colours[0],
+            physical=physical,
+            objects=tuple(objects),
+            keypoint=np.array([x, y, top]),
+            normal=np.array([0.0, 0.0, 1.0]),
+            tool_yaw=yaw + np.pi / 2,
+            target_geoms=("target_board", *[f"mark{k}" for k in range(len(marks))]),
             layout=layout,
         )
 
@@ -243,13 +282,31 @@ class CleanVaseTask(Task):
             r = radius if i == 0 else float(rng.choice(VASE_RADII["seen"]))
             vase_yaw = yaw if i == 0 else float(rng.uniform(-0.5, 0.5))
             vase_tilt = tilt if i == 0 else 0.0
-            axis = np.array([np.cos(vase_yaw) * np.cos(vase_tilt), np.sin(vase_yaw) * np.cos(vase_tilt),
-                             np.sin(vase_tilt)])
+            axis = np.array(
+                [np.cos(vase_yaw) * np.cos(vase_tilt), np.sin(vase_yaw) * np.cos(vase_tilt), np.sin(vase_tilt)]
+            )
             centre = np.array([x, y, r + 0.02])
-            objects.append(SceneObject(f"{name}_vase", "capsule", (r, VASE_HALF_LENGTH), tuple(centre),
-                                       tuple(_z_to(axis)), rgba=COLOURS[colour], friction=0.5))
-            objects.append(SceneObject(f"{name}_cradle", "box", (0.05, 0.6 * r, 0.012), (x, y, 0.012),
-                                       (np.cos(vase_yaw / 2), 0, 0, np.sin(vase_yaw / 2)), rgba=(0.35, 0.3, 0.25, 1)))
+            objects.append(
+                SceneObject(
+                    f"{name}_vase",
+                    "capsule",
+                    (r, VASE_HALF_LENGTH),
+                    tuple(centre),
+                    tuple(_z_to(axis)),
+                    rgba=COLOURS[colour],
+                    friction=0.5,
+                )
+            )
+            objects.append(
+                SceneObject(
+                    f"{name}_cradle",
+                    "box",
+                    (0.05, 0.6 * r, 0.012),
+                    (x, y, 0.012),
+                    (np.cos(vase_yaw / 2), 0, 0, np.sin(vase_yaw / 2)),
+                    rgba=(0.35, 0.3, 0.25, 1),
+                )
+            )
             if i == 0:
                 layout.update(centre=centre, axis=axis)
         centre, axis = layout["centre"], layout["axis"]
@@ -263,15 +320,40 @@ class CleanVaseTask(Task):
             normal = np.cos(angle) * up + np.sin(angle) * side
             point = centre + axial * axis + (radius + 0.0003) * normal
             frame = np.stack([axis, np.cross(normal, axis), normal], axis=1)
-            objects.append(SceneObject(f"mark{k}", "box", (MARK_HALF, MARK_HALF, 0.0002), tuple(point),
-                                       tuple(quat_from_matrix(frame)), rgba=INK, collide=False))
-        physical = {**_sample_eraser(rng, variant), "marks": float(len(marks)), "vase_radius_m": radius,
-                    "vase_yaw_rad": yaw, "vase_tilt_rad": tilt, "force_limit_n": self.force_limit_n}
+            objects.append(
+                SceneObject(
+                    f"mark{k}",
+                    "box",
+                    (MARK_HALF, MARK_HALF, 0.0002),
+                    tuple(point),
+                    tuple(quat_from_matrix(frame)),
+                    rgba=INK,
+                    collide=False,
+                )
+            )
+        physical = {
+            **_sample_eraser(rng, variant),
+            "marks": float(len(marks)),
+            "vase_radius_m": radius,
+            "vase_yaw_rad": yaw,
+            "vase_tilt_rad": tilt,
+            "force_limit_n": self.force_limit_n,
+        }
         return TaskInstance(
-            task=self.name, tool=self.tool, seed=seed, region=region, variant=variant,
-            instruction=self.instruction(rng, colours[0]), target_colour=colours[0], physical=physical,
-            objects=tuple(objects), keypoint=centre + radius * up, normal=up, tool_yaw=0.0,
-            target_geoms=("target_vase", *[f"mark{k}" for k in range(len(marks))]), layout=layout,
+            task=self.name,
+            tool=self.tool,
+            seed=seed,
+            region=region,
+            variant=variant,
+            instruction=self.instruction(rng, colours[0]),
+            target_colour=colours[0],
+            physical=physical,
+            objects=tuple(objects),
+            keypoint=centre + radius * up,
+            normal=up,
+            tool_yaw=0.0,
+            target_geoms=("target_vase", *[f"mark{k}" for k in range(len(marks))]),
+            layout=layout,
         )
 
     def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:

@@ -133,8 +133,9 @@ class Expert:
         tangent_a = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
         tangent_a /= np.linalg.norm(tangent_a)
         tangent_b = np.cross(normal, tangent_a)
-        offset = np.clip(self.rng.normal(0.0, cfg.handover_offset_std_m, 2), -cfg.handover_offset_max_m,
-                         cfg.handover_offset_max_m)
+        offset = np.clip(
+            self.rng.normal(0.0, cfg.handover_offset_std_m, 2), -cfg.handover_offset_max_m, cfg.handover_offset_max_m
+        )
         position = inst.keypoint + normal * cfg.standoff_m + offset[0] * tangent_a + offset[1] * tangent_b
         return Pose(position, tool_orientation(normal, inst.tool_yaw))
 
@@ -142,8 +143,10 @@ class Expert:
         """Up, across above everything, down to the perturbed pre-contact pose, settle: handover."""
         cfg = self.config
         goal = self.pre_contact_pose()
-        top = max([o.position[2] + (o.size[2] if len(o.size) > 2 else o.size[-1]) for o in self.instance.objects]
-                  + [self.instance.keypoint[2]])
+        top = max(
+            [o.position[2] + (o.size[2] if len(o.size) > 2 else o.size[-1]) for o in self.instance.objects]
+            + [self.instance.keypoint[2]]
+        )
         safe_z = max(obs.tcp_pose.position[2], goal.position[2], top + clearance_m)
         start = obs.tcp_pose
         lifted = Pose(np.array([*start.position[:2], safe_z]), start.quaternion)
@@ -153,14 +156,22 @@ class Expert:
         yield from move(above, goal, cfg.approach_speed_m_s, gripper)
         obs = yield Command(goal, gripper)
         for _ in range(60):  # settle: the handover criterion is positional and needs rest
-            if np.linalg.norm(obs.tcp_velocity[:3]) < 0.005 and np.linalg.norm(obs.tcp_pose.position - goal.position) < 0.002:
+            if (
+                np.linalg.norm(obs.tcp_velocity[:3]) < 0.005
+                and np.linalg.norm(obs.tcp_pose.position - goal.position) < 0.002
+            ):
                 break
             obs = yield Command(goal, gripper)
         self.handover_step = self.step_index
         return goal
 
     def descend_until_contact(
-        self, start: Pose, normal: np.ndarray, speed: float, threshold_n: float, max_travel_m: float,
+        self,
+        start: Pose,
+        normal: np.ndarray,
+        speed: float,
+        threshold_n: float,
+        max_travel_m: float,
         gripper: float = 0.0,
     ) -> Generator[Command, Observation, tuple[Pose, bool]]:
         """Move the target along -normal until the normal force exceeds `threshold_n`.

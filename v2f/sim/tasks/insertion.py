@@ -68,17 +68,39 @@ class InsertionTask(Task):
         base = np.array([x, y, 0.0])
         top_centre = base + rotation @ np.array([0.0, 0.0, height])
         objects = [
-            SceneObject(f"distractor{i}_socket", "box", (0.03, 0.03, 0.025), (dx, dy, 0.025),
-                        (np.cos(y_ / 2), 0, 0, np.sin(y_ / 2)), rgba=COLOURS[c])
-            for i, ((dx, dy), c, y_) in enumerate(zip(xy[1:], colours[1:], rng.uniform(-1, 1, n_sockets - 1)), 1)
+            SceneObject(
+                f"distractor{i}_socket",
+                "box",
+                (0.03, 0.03, 0.025),
+                (dx, dy, 0.025),
+                (np.cos(y_ / 2), 0, 0, np.sin(y_ / 2)),
+                rgba=COLOURS[c],
+            )
+            for i, ((dx, dy), c, y_) in enumerate(
+                zip(xy[1:], colours[1:], rng.uniform(-1, 1, n_sockets - 1), strict=True), 1
+            )
         ]
         return TaskInstance(
-            task=self.name, tool=self.tool, seed=seed, region=region, variant=variant,
-            instruction=self.instruction(rng, colours[0]), target_colour=colours[0],
-            physical={"socket_yaw_rad": yaw, "socket_tilt_x_rad": float(tilt_x), "socket_tilt_y_rad": float(tilt_y),
-                      "socket_height_m": height, "friction": friction, "clearance_m": spec.clearance,
-                      "depth_m": spec.depth},
-            objects=tuple(objects), keypoint=top_centre, normal=rotation[:, 2], tool_yaw=yaw,
+            task=self.name,
+            tool=self.tool,
+            seed=seed,
+            region=region,
+            variant=variant,
+            instruction=self.instruction(rng, colours[0]),
+            target_colour=colours[0],
+            physical={
+                "socket_yaw_rad": yaw,
+                "socket_tilt_x_rad": float(tilt_x),
+                "socket_tilt_y_rad": float(tilt_y),
+                "socket_height_m": height,
+                "friction": friction,
+                "clearance_m": spec.clearance,
+                "depth_m": spec.depth,
+            },
+            objects=tuple(objects),
+            keypoint=top_centre,
+            normal=rotation[:, 2],
+            tool_yaw=yaw,
             target_geoms=tuple(f"socket_{part}" for part in ("base", "n", "s", "e", "w")),
             layout={"socket_base": base, "socket_rotation": rotation, "socket_colour": np.array(COLOURS[colours[0]])},
         )
@@ -104,17 +126,28 @@ def _add_socket(spec: mujoco.MjSpec, instance: TaskInstance, connector: Connecto
     """A block with a rectangular cavity and a 45-degree funnel lip, built from boxes."""
     rotation = instance.layout["socket_rotation"]
     height = instance.physical["socket_height_m"]
-    body = spec.worldbody.add_body(name="socket", pos=list(instance.layout["socket_base"]),
-                                   quat=list(quat_from_matrix(rotation)))
+    body = spec.worldbody.add_body(
+        name="socket", pos=list(instance.layout["socket_base"]), quat=list(quat_from_matrix(rotation))
+    )
     hx, hy = connector.half[0] + connector.clearance, connector.half[1] + connector.clearance
     wall, depth = SOCKET_WALL, connector.depth
     rgba = list(instance.layout["socket_colour"])
     friction = [instance.physical["friction"], 0.02, 0.001]
 
-    def box(name: str, half: tuple[float, float, float], pos: tuple[float, float, float], quat=(1, 0, 0, 0),
-            colour=rgba) -> None:
-        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos), quat=list(quat),
-                      rgba=colour, friction=friction, contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY)
+    def box(
+        name: str, half: tuple[float, float, float], pos: tuple[float, float, float], quat=(1, 0, 0, 0), colour=rgba
+    ) -> None:
+        body.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(half),
+            pos=list(pos),
+            quat=list(quat),
+            rgba=colour,
+            friction=friction,
+            contype=SCENE_CONTYPE,
+            conaffinity=SCENE_CONAFFINITY,
+        )
 
     floor = height - depth
     box("socket_base", (hx + wall, hy + wall, floor / 2), (0, 0, floor / 2))
@@ -139,8 +172,17 @@ def _add_connector(spec: mujoco.MjSpec, connector: Connector) -> None:
     half = connector.half
     # Held near its back end so it sticks out past the finger tips by more than the socket is deep.
     centre_z = GRIPPER_TCP_Z + half[2] - 0.008
-    palm.add_geom(name="connector", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=[0, 0, centre_z],
-                  mass=0.03, rgba=[0.85, 0.85, 0.8, 1], contype=2, conaffinity=1, friction=[0.5, 0.02, 0.001])
+    palm.add_geom(
+        name="connector",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=list(half),
+        pos=[0, 0, centre_z],
+        mass=0.03,
+        rgba=[0.85, 0.85, 0.8, 1],
+        contype=2,
+        conaffinity=1,
+        friction=[0.5, 0.02, 0.001],
+    )
     spec.site("tool/tcp").pos = [0, 0, centre_z + half[2]]
 
 

@@ -52,25 +52,54 @@ class PressTask(Task):
         for i, ((x, y), colour, spec) in enumerate(zip(xy, colours, specs, strict=True)):
             h = height if i == 0 else spec[0]
             name = "target" if i == 0 else f"distractor{i}"
-            objects.append(SceneObject(f"{name}_bottle", "cylinder", (BOTTLE_RADIUS, h / 2), (x, y, h / 2),
-                                       rgba=COLOURS[colour]))
-            objects.append(SceneObject(f"{name}_neck", "cylinder", (NECK_RADIUS, NECK_HALF_HEIGHT),
-                                       (x, y, h + NECK_HALF_HEIGHT), rgba=(0.9, 0.9, 0.9, 1)))
+            objects.append(
+                SceneObject(f"{name}_bottle", "cylinder", (BOTTLE_RADIUS, h / 2), (x, y, h / 2), rgba=COLOURS[colour])
+            )
+            objects.append(
+                SceneObject(
+                    f"{name}_neck",
+                    "cylinder",
+                    (NECK_RADIUS, NECK_HALF_HEIGHT),
+                    (x, y, h + NECK_HALF_HEIGHT),
+                    rgba=(0.9, 0.9, 0.9, 1),
+                )
+            )
             # The head rests above the neck by its travel plus a margin, on a visual-only stem.
             stroke = (travel if i == 0 else DISTRACTOR_PUMP[2]) + 0.004
             centre = np.array([x, y, h + 2 * NECK_HALF_HEIGHT + stroke + HEAD_HALF[2]])
             layout[f"{name}_head"] = centre
-            objects.append(SceneObject(f"{name}_stem", "cylinder", (0.005, stroke / 2),
-                                       (x, y, h + 2 * NECK_HALF_HEIGHT + stroke / 2), rgba=(0.9, 0.9, 0.9, 1),
-                                       collide=False))
+            objects.append(
+                SceneObject(
+                    f"{name}_stem",
+                    "cylinder",
+                    (0.005, stroke / 2),
+                    (x, y, h + 2 * NECK_HALF_HEIGHT + stroke / 2),
+                    rgba=(0.9, 0.9, 0.9, 1),
+                    collide=False,
+                )
+            )
         head = layout["target_head"]
         return TaskInstance(
-            task=self.name, tool=self.tool, seed=seed, region=region, variant=variant,
-            instruction=self.instruction(rng, colours[0]), target_colour=colours[0],
-            physical={"bottle_height_m": height, "spring_n_per_m": stiffness, "preload_n": preload,
-                      "travel_m": travel, "trigger_m": 0.85 * travel},
-            objects=tuple(objects), keypoint=head + np.array([0, 0, HEAD_HALF[2]]), normal=np.array([0.0, 0, 1]),
-            tool_yaw=0.0, target_geoms=("target_bottle", "target_neck", "target_head"), layout=layout,
+            task=self.name,
+            tool=self.tool,
+            seed=seed,
+            region=region,
+            variant=variant,
+            instruction=self.instruction(rng, colours[0]),
+            target_colour=colours[0],
+            physical={
+                "bottle_height_m": height,
+                "spring_n_per_m": stiffness,
+                "preload_n": preload,
+                "travel_m": travel,
+                "trigger_m": 0.85 * travel,
+            },
+            objects=tuple(objects),
+            keypoint=head + np.array([0, 0, HEAD_HALF[2]]),
+            normal=np.array([0.0, 0, 1]),
+            tool_yaw=0.0,
+            target_geoms=("target_bottle", "target_neck", "target_head"),
+            layout=layout,
         )
 
     def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:
@@ -85,12 +114,29 @@ class PressTask(Task):
             else:
                 stiffness, preload, travel = DISTRACTOR_PUMP
             body = spec.worldbody.add_body(name=name, pos=list(centre))
-            body.add_joint(name=f"{name}_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1],
-                           range=[-travel, 0.0], limited=True, stiffness=stiffness, springref=preload / stiffness,
-                           damping=2.0, armature=0.005, solref_limit=[0.004, 1.0])
-            body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(HEAD_HALF), mass=0.02,
-                          rgba=[0.95, 0.95, 0.95, 1], contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY,
-                          friction=[0.8, 0.02, 0.001], solref=[0.004, 1.0])  # stiff plastic: light body
+            body.add_joint(
+                name=f"{name}_slide",
+                type=mujoco.mjtJoint.mjJNT_SLIDE,
+                axis=[0, 0, 1],
+                range=[-travel, 0.0],
+                limited=True,
+                stiffness=stiffness,
+                springref=preload / stiffness,
+                damping=2.0,
+                armature=0.005,
+                solref_limit=[0.004, 1.0],
+            )
+            body.add_geom(
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=list(HEAD_HALF),
+                mass=0.02,
+                rgba=[0.95, 0.95, 0.95, 1],
+                contype=SCENE_CONTYPE,
+                conaffinity=SCENE_CONAFFINITY,
+                friction=[0.8, 0.02, 0.001],
+                solref=[0.004, 1.0],
+            )  # stiff plastic: light body
             # The head slides into the neck (the pump's stem): no contact with the static bottle.
             spec.add_exclude(bodyname1="world", bodyname2=name)
 
@@ -137,8 +183,9 @@ class PressExpert(Expert):
         if not touched:
             return
         # Press until the pump bottoms out: the force then climbs past what its spring can give.
-        bottom_force = self.instance.physical["preload_n"] + self.instance.physical["spring_n_per_m"] * (
-            self.instance.physical["travel_m"]
+        bottom_force = (
+            self.instance.physical["preload_n"]
+            + self.instance.physical["spring_n_per_m"] * (self.instance.physical["travel_m"])
         )
         target = contact
         for _ in range(90):
@@ -150,4 +197,3 @@ class PressExpert(Expert):
         release = Pose(contact.position + normal * 0.05, contact.quaternion)
         yield from move(target, release, 0.05)
         yield from hold(release, 15)
-

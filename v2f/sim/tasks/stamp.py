@@ -52,10 +52,18 @@ class StampTask(Task):
         x, y = xy[0]
         top = TRAY_FLOOR + height
         return TaskInstance(
-            task=self.name, tool=self.tool, seed=seed, region=region, variant=variant,
-            instruction=self.instruction(rng, colours[0]), target_colour=colours[0],
+            task=self.name,
+            tool=self.tool,
+            seed=seed,
+            region=region,
+            variant=variant,
+            instruction=self.instruction(rng, colours[0]),
+            target_colour=colours[0],
             physical={"stack_height_m": height, "paper_timeconst_s": softness},
-            objects=tuple(objects), keypoint=np.array([x, y, top]), normal=np.array([0.0, 0, 1]), tool_yaw=0.0,
+            objects=tuple(objects),
+            keypoint=np.array([x, y, top]),
+            normal=np.array([0.0, 0, 1]),
+            tool_yaw=0.0,
             target_geoms=tuple(o.name for o in objects if o.name.startswith("target_")),
         )
 
@@ -70,18 +78,46 @@ def _tray(name: str, x: float, y: float, colour: str, stack_height: float) -> li
     half = TRAY_INNER + TRAY_WALL
     wall_z = TRAY_HEIGHT / 2
     walls = [
-        SceneObject(f"{name}_tray_floor", "box", (half, half, TRAY_FLOOR / 2), (x, y, TRAY_FLOOR / 2), rgba=PAPER_WHITE),
-        SceneObject(f"{name}_tray_n", "box", (half, TRAY_WALL / 2, wall_z), (x, y + half - TRAY_WALL / 2, wall_z),
-                    rgba=COLOURS[colour]),
-        SceneObject(f"{name}_tray_s", "box", (half, TRAY_WALL / 2, wall_z), (x, y - half + TRAY_WALL / 2, wall_z),
-                    rgba=COLOURS[colour]),
-        SceneObject(f"{name}_tray_e", "box", (TRAY_WALL / 2, half, wall_z), (x + half - TRAY_WALL / 2, y, wall_z),
-                    rgba=COLOURS[colour]),
-        SceneObject(f"{name}_tray_w", "box", (TRAY_WALL / 2, half, wall_z), (x - half + TRAY_WALL / 2, y, wall_z),
-                    rgba=COLOURS[colour]),
+        SceneObject(
+            f"{name}_tray_floor", "box", (half, half, TRAY_FLOOR / 2), (x, y, TRAY_FLOOR / 2), rgba=PAPER_WHITE
+        ),
+        SceneObject(
+            f"{name}_tray_n",
+            "box",
+            (half, TRAY_WALL / 2, wall_z),
+            (x, y + half - TRAY_WALL / 2, wall_z),
+            rgba=COLOURS[colour],
+        ),
+        SceneObject(
+            f"{name}_tray_s",
+            "box",
+            (half, TRAY_WALL / 2, wall_z),
+            (x, y - half + TRAY_WALL / 2, wall_z),
+            rgba=COLOURS[colour],
+        ),
+        SceneObject(
+            f"{name}_tray_e",
+            "box",
+            (TRAY_WALL / 2, half, wall_z),
+            (x + half - TRAY_WALL / 2, y, wall_z),
+            rgba=COLOURS[colour],
+        ),
+        SceneObject(
+            f"{name}_tray_w",
+            "box",
+            (TRAY_WALL / 2, half, wall_z),
+            (x - half + TRAY_WALL / 2, y, wall_z),
+            rgba=COLOURS[colour],
+        ),
     ]
-    paper = SceneObject(f"{name}_paper", "box", (0.05, 0.05, stack_height / 2),
-                        (x, y, TRAY_FLOOR + stack_height / 2), rgba=PAPER_WHITE, friction=0.6)
+    paper = SceneObject(
+        f"{name}_paper",
+        "box",
+        (0.05, 0.05, stack_height / 2),
+        (x, y, TRAY_FLOOR + stack_height / 2),
+        rgba=PAPER_WHITE,
+        friction=0.6,
+    )
     return [*walls, paper]
 
 

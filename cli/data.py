@@ -1,0 +1,149 @@
+"""`v2f collect` and `v2f dataset ...`: demonstrations from the scripted experts, and their stores."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import TYPE_CHECKING
+
+from cli.output import print_json
+
+if TYPE_CHECKING:
+    from cli.main import CommandGroups
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from v2f.collect import collect
+    from v2f.sim.tasks import ExpertConfig
+
+    bar = tqdm(
+        total=args.episodes, desc=f"collect {args.task} ({args.region}, {args.variant})", file=sys.stderr, unit="ep"
+    )
+    successes = 0
+
+    def tick(episode) -> None:
+        nonlocal successes
+        successes += int(episode.success)
+        bar.update(1)
+        bar.set_postfix(success=f"{successes}/{bar.n}")
+
+    expert = ExpertConfig(handover_offset_std_m=args.handover_offset_mm / 1000.0)
+    try:
+        report = collect(args.task, args.episodes, args.region, args.variant, args.seed, args.out, expert, tick)
+    except KeyboardInterrupt:
+        bar.close()
+        print(
+            f"interrupted: the episodes finished so far are in {args.out} (the one in progress is lost)",
+            file=sys.stderr,
+        )
+        return 130
+    bar.close()
+    if args.json:
+        print_json(report.to_json())
+    print(
+        f"{report.task} {report.region}/{report.variant}: {report.episodes} episodes, success "
+        f"{100 * report.success_rate:.0f} %, {report.episodes_per_min:.1f} episodes/min -> {report.out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from v2f.dataset.store import repair_store, summarize_store, validate_store
+
+    if args.repair:
+        dropped = repair_store(args.path)
+        print(f"repaired {args.path}: dropped {dropped} trailing rows of an interrupted append", file=sys.stderr)
+    problems = validate_store(args.path, deep=not args.quick)
+    if problems:
+        for problem in problems:
+            print(f"invalid: {problem}", file=sys.stderr)
+        if args.json:
+            print_json({"path": str(args.path), "valid": False, "problems": problems})
+        return 1
+    summary = {**summarize_store(args.path), "valid": True}
+    if args.json:
+        print_json(summary)
+    else:
+        print(
+            f"{summary['path']}: valid, {summary['episodes']} episodes, {summary['steps']} steps, "
+            f"success {100 * summary['success_rate']:.0f} %, regions {', '.join(summary['regions']) or '-'}",
+            file=sys.stderr,
+        )
+        for task, entry in summary["tasks"].items():
+            print(f"  {task:18s} {entry['episodes']:5d} episodes, {entry['successes']} successful", file=sys.stderr)
+    return 0
+
+
+def _view(args: argparse.Namespace) -> int:
+    from v2f.dataset.view import view_episode
+
+    path = view_episode(args.path, args.episode, args.out)
+    print(f"wrote {path}", file=sys.stderr)
+    if args.json:
+        print_json({"rrd": str(path), "episode": args.episode})
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from v2f.dataset.forceflow import import_forceflow
+
+    report = import_forceflow(args.src, args.out, task=args.task, instruction=args.instruction)
+    if args.json:
+        print_json(report)
+    print(
+        f"imported {report['episodes']} episodes ({report['steps']} steps) from {args.src} -> {args.out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:
+    from v2f.sim.tasks import REGION_NAMES, TASK_NAMES, VARIANT_NAMES
+
+    collect = commands.add_parser("collect", help="record scripted-expert demonstrations into a zarr store")
+    collect.add_argument("--task", required=True, choices=TASK_NAMES)
+    collect.add_argument("--episodes", type=int, required=True)
+    collect.add_argument("--region", default="train", choices=REGION_NAMES)
+    collect.add_argument(
+        "--variants",
+        dest="variant",
+        default="seen",
+        choices=VARIANT_NAMES,
+        help="physical variants: seen (training) or unseen (physical OOD)",
+    )
+    collect.add_argument("--seed", type=int, default=0, help="scene seed of the first episode (then +1, +2, ...)")
+    collect.add_argument("--out", required=True, help="zarr store; appended to if it exists")
+    collect.add_argument(
+        "--handover-offset-mm",
+        type=float,
+        default=3.0,
+        help="std of the seeded handover perturbation (a pointing error), per axis",
+    )
+    collect.add_argument("--json", action="store_true")
+    collect.set_defaults(handler=_collect)
+
+    dataset = groups["dataset"]
+    info = dataset.add_parser("info", help="summarise and validate a store (exit status 0 only when valid)")
+    info.add_argument("path")
+    info.add_argument("--quick", action="store_true", help="check shapes and metadata only, not every chunk")
+    info.add_argument("--repair", action="store_true", help="first drop a partial episode left by a crash")
+    info.add_argument("--json", action="store_true")
+    info.set_defaults(handler=_info)
+
+    view = dataset.add_parser("view", help="write one episode to a Rerun recording")
+    view.add_argument("path")
+    view.add_argument("--episode", type=int, default=0)
+    view.add_argument("--out", default=None, help="output .rrd (default: <store>_episode<K>.rrd)")
+    view.add_argument("--json", action="store_true")
+    view.set_defaults(handler=_view)
+
+    importer = dataset.add_parser("import-forceflow", help="convert a ForceFlow authors' recording to this format")
+    importer.add_argument("src")
+    importer.add_argument("--out", required=True)
+    importer.add_argument("--task", default="unknown", help="task name to record in the metadata")
+    importer.add_argument("--instruction", default="", help="instruction to record in the metadata")
+    importer.add_argument("--json", action="store_true")
+    importer.set_defaults(handler=_import)

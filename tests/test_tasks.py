@@ -1,0 +1,93 @@
+"""The six tasks: seeded sampling, the region split, success criteria both ways, and why force matters."""
+
+import numpy as np
+import pytest
+
+from pointing.deprojection import project_points
+from v2f.errors import ConfigError
+from v2f.sim.episode import run_episode
+from v2f.sim.robot import SimConfig
+from v2f.sim.tasks import REGIONS, TASK_NAMES, make_expert, make_task
+from v2f.sim.tasks.baselines import ApproachOnly, FixedHeightController
+
+FAST = SimConfig(render=False)
+
+
+@pytest.mark.parametrize("name", TASK_NAMES)
+def test_sampling_is_deterministic_and_respects_the_region_split(name):
+    task = make_task(name)
+    a, b = task.sample(3, "train"), task.sample(3, "train")
+    assert a.instruction == b.instruction and np.array_equal(a.keypoint, b.keypoint)
+    assert a.physical == b.physical
+    for seed in range(12):
+        for region in ("train", "ood"):
+            instance = task.sample(seed, region)
+            assert REGIONS[region].contains(instance.keypoint[:2]), (region, instance.keypoint)
+            other = "ood" if region == "train" else "train"
+            assert not REGIONS[other].contains(instance.keypoint[:2])
+    assert task.sample(1, "train", "unseen").variant == "unseen"
+
+
+@pytest.mark.parametrize("name", TASK_NAMES)
+def test_expert_succeeds_and_approach_only_fails(name):
+    task = make_task(name)
+    instance = task.sample(0, "train")
+    episode = run_episode(task, instance, make_expert(instance, 0), FAST)
+    assert episode.success, episode.summary
+    assert episode.handover_index > 0 and episode.force_statistic > 1.0
+    lazy = run_episode(task, instance, ApproachOnly(instance, np.random.default_rng(0)), FAST)
+    assert not lazy.success and lazy.force_statistic < 1.0
+
+
+def test_stamp_crushing_the_paper_fails():
+    task = make_task("stamp")
+    instance = task.sample(2)
+    crush = FixedHeightController(instance, np.random.default_rng(0), height_m=float(instance.keypoint[2]) - 0.04)
+    episode = run_episode(task, instance, crush, FAST)
+    assert episode.summary["peak_force_n"] > 40.0 and not episode.success
+
+
+def _fixed_height_success(name: str, seeds: range) -> float:
+    """Success of the best single terminal height, i.e. a vision-only policy's mean behaviour."""
+    task = make_task(name)
+    instances = [task.sample(seed, "train") for seed in seeds]
+    # The height that would press a median target just right: what regressing to the mean gives.
+    press_depth = 15.0 / 2000.0 if name == "stamp" else 0.02
+    height = float(np.median([inst.keypoint[2] for inst in instances])) - press_depth
+    wins = [
+        run_episode(task, inst, FixedHeightController(inst, np.random.default_rng(0), height), FAST).success
+        for inst in instances
+    ]
+    return float(np.mean(wins))
+
+
+@pytest.mark.parametrize("name", ["stamp", "press"])
+def test_a_fixed_descent_height_fails_where_force_feedback_succeeds(name):
+    seeds = range(12)
+    # Stacks vary continuously, so one height fits almost none; of the three bottles one may fit.
+    assert _fixed_height_success(name, seeds) <= (0.35 if name == "stamp" else 0.6)
+    task = make_task(name)
+    expert_wins = [run_episode(task, task.sample(s), make_expert(task.sample(s), s), FAST).success for s in seeds]
+    assert np.mean(expert_wins) >= 0.9
+
+
+def test_keypoints_are_visible_in_the_fixed_camera():
+    from v2f.sim.robot import SimRobot
+
+    robot = SimRobot(SimConfig())
+    camera = robot.observe().fixed_camera
+    robot.close()
+    for name in TASK_NAMES:
+        for region in ("train", "ood"):
+            instance = make_task(name).sample(5, region)
+            ((u, v),) = project_points(instance.keypoint[None], camera.intrinsics, camera.base_from_camera)
+            assert 10 < u < camera.width - 10 and 10 < v < camera.height - 10, (name, region, u, v)
+
+
+def test_unknown_task_region_and_variant_are_named():
+    with pytest.raises(ConfigError, match="unknown task 'wipe'"):
+        make_task("wipe")
+    with pytest.raises(ConfigError, match="unknown region 'left'"):
+        make_task("press").sample(0, "left")
+    with pytest.raises(ConfigError, match="unknown variant 'odd'"):
+        make_task("press").sample(0, "train", "odd")

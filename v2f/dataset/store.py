@@ -1,0 +1,282 @@
+"""Writing, reading and validating the zarr demonstration store laid out in docs/dataset.md.
+
+Episodes are appended whole. The per-step arrays grow first, the per-episode arrays next, then
+the episode metadata, and `meta/episode_ends` last: a crash mid-append leaves trailing rows that
+`validate_store` reports and `repair_store` trims, so a crash loses at most the episode in
+progress.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from v2f.errors import V2FError
+
+FORMAT, VERSION = "v2f-demos", 1
+H, W = 240, 320
+
+# name: (shape after the first axis, dtype)
+DATA_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
+    "rgb_fixed": ((H, W, 3), "uint8"),
+    "rgb_wrist": ((H, W, 3), "uint8"),
+    "tcp_pose": ((7,), "float32"),
+    "gripper": ((), "float32"),
+    "wrench": ((6,), "float32"),
+    "joints": ((6,), "float32"),
+    "action": ((7,), "float32"),
+    "target_pose": ((7,), "float32"),
+    "time": ((), "float32"),
+}
+EPISODE_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
+    "handover_index": ((), "int64"),
+    "success": ((), "bool"),
+    "expert_force": ((), "float32"),
+    "seed": ((), "int64"),
+    "keypoint_pixel": ((2,), "float32"),
+    "keypoint_base": ((3,), "float32"),
+    "target_mask": ((H, W), "bool"),
+    "first_depth": ((H, W), "float32"),
+    "fixed_intrinsics": ((3, 3), "float32"),
+    "fixed_extrinsics": ((4, 4), "float32"),
+}
+EPISODE_META_KEYS = ("task", "instruction", "region", "variant", "physical", "tool")
+IMAGE_LIKE = {"rgb_fixed", "rgb_wrist", "target_mask", "first_depth"}
+
+
+class DatasetError(V2FError):
+    """A store that is missing, malformed, truncated or corrupt; the message names what and where."""
+
+
+def _chunks(name: str, trailing: tuple[int, ...]) -> tuple[int, ...]:
+    return (1, *trailing) if name in IMAGE_LIKE else (1024, *trailing)
+
+
+@contextlib.contextmanager
+def _deferred_interrupt() -> Iterator[None]:
+    """Hold Ctrl-C until the block is done, so an append is never cut in half by the user."""
+    received: list[object] = []
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        signal.signal(signal.SIGINT, lambda *args: received.append(args))
+    except ValueError:  # not the main thread: nothing to defer
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if received:
+            raise KeyboardInterrupt
+
+
+class DemoWriter:
+    """Appends episodes to a store, creating it if needed."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if self.path.exists():
+            problems = validate_store(self.path, deep=False)
+            if problems:
+                raise DatasetError(f"{self.path}: cannot append to an invalid store: {problems[0]}")
+            self.root = zarr.open_group(str(self.path), mode="a")
+        else:
+            self.root = zarr.open_group(str(self.path), mode="w")
+            self.root.attrs.update({"format": FORMAT, "version": VERSION, "episodes": []})
+            for group, arrays in (("data", DATA_ARRAYS), ("episode", EPISODE_ARRAYS)):
+                for name, (trailing, dtype) in arrays.items():
+                    self.root.create_array(
+                        f"{group}/{name}", shape=(0, *trailing), chunks=_chunks(name, trailing), dtype=dtype
+                    )
+            self.root.create_array("meta/episode_ends", shape=(0,), chunks=(4096,), dtype="int64")
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.root["meta/episode_ends"].shape[0])
+
+    def append(self, steps: dict[str, np.ndarray], episode: dict[str, np.ndarray], meta: dict) -> None:
+        """Append one whole episode: `steps` per-step arrays, `episode` per-episode values, `meta` strings."""
+        length = len(steps["time"])
+        for name, (trailing, dtype) in DATA_ARRAYS.items():
+            value = np.asarray(steps[name], dtype=dtype)
+            if value.shape != (length, *trailing):
+                raise DatasetError(
+                    f"episode step array {name!r} has shape {value.shape}, expected {(length, *trailing)}"
+                )
+        missing = [key for key in EPISODE_META_KEYS if key not in meta]
+        if missing:
+            raise DatasetError(f"episode metadata lacks {missing}")
+        with _deferred_interrupt():
+            ends = self.root["meta/episode_ends"]
+            start = int(ends[-1]) if ends.shape[0] else 0
+            for name, (_, dtype) in DATA_ARRAYS.items():
+                self.root[f"data/{name}"].append(np.asarray(steps[name], dtype=dtype))
+            for name, (trailing, dtype) in EPISODE_ARRAYS.items():
+                self.root[f"episode/{name}"].append(np.asarray(episode[name], dtype=dtype).reshape(1, *trailing))
+            self.root.attrs["episodes"] = [*self.root.attrs["episodes"], meta]
+            ends.append(np.array([start + length], dtype=np.int64))
+
+
+class DemoReader:
+    """Read access to a valid store: episodes as slices of the per-step arrays."""
+
+    def __init__(self, path: str | Path, check: bool = True) -> None:
+        self.path = Path(path)
+        if check:
+            problems = validate_store(self.path, deep=False)
+            if problems:
+                raise DatasetError(f"{self.path}: {problems[0]}")
+        self.root = zarr.open_group(str(self.path), mode="r")
+        self.episode_ends = np.asarray(self.root["meta/episode_ends"][:])
+        self.meta = list(self.root.attrs["episodes"])
+
+    def __len__(self) -> int:
+        return len(self.episode_ends)
+
+    def episode_slice(self, index: int) -> slice:
+        if not 0 <= index < len(self):
+            raise DatasetError(
+                f"{self.path}: episode {index} does not exist; the store has {len(self)} (0..{len(self) - 1})"
+            )
+        start = int(self.episode_ends[index - 1]) if index else 0
+        return slice(start, int(self.episode_ends[index]))
+
+    def steps(self, index: int, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        window = self.episode_slice(index)
+        return {key: np.asarray(self.root[f"data/{key}"][window]) for key in (keys or tuple(DATA_ARRAYS))}
+
+    def episode(self, index: int) -> dict[str, np.ndarray]:
+        self.episode_slice(index)
+        return {key: np.asarray(self.root[f"episode/{key}"][index]) for key in EPISODE_ARRAYS}
+
+
+def validate_store(path: str | Path, deep: bool = True) -> list[str]:
+    """Every problem found, each naming the array and what is wrong; empty when valid.
+
+    `deep` reads every chunk (finds corrupt chunks); otherwise only shapes and metadata.
+    """
+    path = Path(path)
+    if not path.exists():
+        return [f"{path} does not exist"]
+    try:
+        root = zarr.open_group(str(path), mode="r")
+    except Exception as error:  # zarr raises several types for a non-store path
+        return [f"{path} is not a zarr store ({type(error).__name__}: {error})"]
+    if root.attrs.get("format") != FORMAT:
+        return [
+            f"{path}: attrs['format'] is {root.attrs.get('format')!r}, not {FORMAT!r}: not a v2f demonstration store"
+        ]
+    problems: list[str] = []
+    try:
+        ends = np.asarray(root["meta/episode_ends"][:])
+    except KeyError:
+        return [f"{path}: missing array meta/episode_ends"]
+    n_episodes = len(ends)
+    n_steps = int(ends[-1]) if n_episodes else 0
+    if n_episodes and (np.any(np.diff(ends) <= 0) or ends[0] <= 0):
+        problems.append("meta/episode_ends is not strictly increasing from a positive first end")
+    hint = "an interrupted append: run `v2f dataset info PATH --repair` to drop the partial episode"
+    for group, arrays, expected in (("data", DATA_ARRAYS, n_steps), ("episode", EPISODE_ARRAYS, n_episodes)):
+        for name, (trailing, dtype) in arrays.items():
+            key = f"{group}/{name}"
+            try:
+                array = root[key]
+            except KeyError:
+                problems.append(f"missing array {key}")
+                continue
+            if tuple(array.shape[1:]) != trailing:
+                problems.append(f"{key} has shape {tuple(array.shape)}; expected (N, {', '.join(map(str, trailing))})")
+            if str(array.dtype) != dtype:
+                problems.append(f"{key} has dtype {array.dtype}; expected {dtype}")
+            if array.shape[0] > expected:
+                problems.append(f"{key} has {array.shape[0]} rows but the episodes end at {expected}: {hint}")
+            elif array.shape[0] < expected:
+                problems.append(
+                    f"{key} has {array.shape[0]} rows but the episodes need {expected}: the store is truncated"
+                )
+            elif deep:
+                problems.extend(_read_all(array, key))
+    meta = root.attrs.get("episodes")
+    if not isinstance(meta, list):
+        problems.append("attrs['episodes'] is missing or not a list")
+    else:
+        if len(meta) > n_episodes:
+            problems.append(f"attrs['episodes'] has {len(meta)} entries for {n_episodes} episodes: {hint}")
+        elif len(meta) < n_episodes:
+            problems.append(f"attrs['episodes'] has {len(meta)} entries for {n_episodes} episodes: metadata lost")
+        for k, entry in enumerate(meta[:n_episodes]):
+            missing = [key for key in EPISODE_META_KEYS if key not in entry]
+            if missing:
+                problems.append(f"attrs['episodes'][{k}] lacks {missing}")
+                break
+    if not problems and n_episodes:
+        handover = np.asarray(root["episode/handover_index"][:])
+        lengths = np.diff(np.concatenate([[0], ends]))
+        bad = np.flatnonzero((handover < 0) | (handover >= lengths))
+        if bad.size:
+            problems.append(
+                f"episode/handover_index of episode {int(bad[0])} is {int(handover[bad[0]])}, "
+                f"outside its {int(lengths[bad[0]])} steps"
+            )
+    return problems
+
+
+def _read_all(array: zarr.Array, key: str) -> list[str]:
+    block = 256 if array.chunks[0] == 1 else array.chunks[0]
+    for start in range(0, array.shape[0], block):
+        try:
+            data = array[start : start + block]
+        except Exception as error:  # a codec error, a missing or truncated chunk file
+            return [
+                f"{key}: rows {start}..{start + block - 1} cannot be read ({type(error).__name__}: {error}); "
+                "the store is corrupt: re-collect those episodes"
+            ]
+        if data.dtype.kind == "f" and not np.isfinite(data).all():
+            bad = start + int(np.flatnonzero(~np.isfinite(data.reshape(len(data), -1)).all(axis=1))[0])
+            return [f"{key}: row {bad} contains NaN or inf"]
+    return []
+
+
+def repair_store(path: str | Path) -> int:
+    """Trim the partial episode an interrupted append left behind; returns rows dropped."""
+    root = zarr.open_group(str(path), mode="a")
+    ends = np.asarray(root["meta/episode_ends"][:])
+    n_episodes, n_steps = len(ends), int(ends[-1]) if len(ends) else 0
+    dropped = 0
+    for group, arrays, expected in (("data", DATA_ARRAYS, n_steps), ("episode", EPISODE_ARRAYS, n_episodes)):
+        for name in arrays:
+            array = root[f"{group}/{name}"]
+            if array.shape[0] > expected:
+                dropped = max(dropped, array.shape[0] - expected) if group == "data" else dropped
+                array.resize((expected, *array.shape[1:]))
+    meta = list(root.attrs.get("episodes", []))
+    if len(meta) > n_episodes:
+        root.attrs["episodes"] = meta[:n_episodes]
+    return dropped
+
+
+def summarize_store(path: str | Path) -> dict:
+    """Counts and rates for `v2f dataset info` (the store must be valid)."""
+    reader = DemoReader(path, check=False)
+    root = reader.root
+    success = np.asarray(root["episode/success"][:]) if len(reader) else np.zeros(0, bool)
+    lengths = np.diff(np.concatenate([[0], reader.episode_ends])) if len(reader) else np.zeros(0)
+    by_task: dict[str, dict] = {}
+    for k, meta in enumerate(reader.meta):
+        entry = by_task.setdefault(meta["task"], {"episodes": 0, "successes": 0})
+        entry["episodes"] += 1
+        entry["successes"] += int(success[k])
+    return {
+        "path": str(path),
+        "episodes": len(reader),
+        "steps": int(lengths.sum()),
+        "success_rate": float(success.mean()) if len(success) else 0.0,
+        "mean_episode_steps": float(lengths.mean()) if len(lengths) else 0.0,
+        "tasks": by_task,
+        "regions": sorted({m["region"] for m in reader.meta}),
+    }
