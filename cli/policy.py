@@ -23,10 +23,18 @@ def _known_errors():
     return ContactPolicyError
 
 
+def _set_threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
 def _train(args: argparse.Namespace) -> int:
     from contact_policy.config import preset
     from contact_policy.train import train_policy
 
+    _set_threads(args.threads)
     try:
         overrides = {"mode": args.mode} if args.mode else {}
         config, train = preset(args.preset, args.variant, **overrides)
@@ -72,6 +80,7 @@ def _train(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from contact_policy.bench import benchmark_policy
 
+    _set_threads(args.threads)
     try:
         figures = benchmark_policy(
             args.preset,
@@ -113,6 +122,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     train.add_argument("--num-workers", type=int, help="DataLoader workers assembling batches")
     train.add_argument("--checkpoint-every", type=int)
     train.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    train.add_argument("--threads", type=int, help="intra-op threads per process (default: torch's)")
     train.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     train.set_defaults(handler=_train)
 
@@ -126,5 +136,6 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     bench.add_argument("--warmup", type=int, default=3)
     bench.add_argument("--checkpoint", help="bench trained weights instead of random ones (must match --preset)")
     bench.add_argument("--no-compile", action="store_true", help="fast path without torch.compile")
+    bench.add_argument("--threads", type=int, help="intra-op threads (default: torch's, one per core)")
     bench.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
     bench.set_defaults(handler=_bench)

@@ -14,6 +14,7 @@ LayerNorms, softmax and the Euler update in fp32. BatchNorm is folded into the c
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import itertools
 import math
@@ -100,12 +101,16 @@ class _EulerStep(nn.Module):
         b, n, _ = x.shape
         h = self.x_proj(x.to(dt)).float() + self.positions
         d = h.shape[-1]
+        scale = (d // self.heads) ** -0.5
         to = cross_a.shape[-1] // self.heads
         for i in range(len(self.qkv)):
             shift1, scale1, gate1, shift3, scale3, gate3 = mods[i]
             a = F.layer_norm(h, (d,), eps=1e-6) * (1 + scale1) + shift1
             q, k, v = self.qkv[i](a.to(dt)).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
-            y = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(b, n, d)
+            # Written out rather than F.scaled_dot_product_attention: at 64 tokens the fused CPU kernel's
+            # fixed cost dominates, while these two small products and a softmax fuse into the graph.
+            weights = (q @ k.transpose(-1, -2)).float().mul_(scale).softmax(-1)
+            y = (weights.to(dt) @ v).transpose(1, 2).reshape(b, n, d)
             h = h + gate1 * self.proj[i](y).float()
             z = F.layer_norm(h, (d,), eps=1e-6)
             scores = (z @ cross_a[i] + cross_c[i]).view(b, n, self.heads, to).softmax(-1).view(b, n, -1)
@@ -137,26 +142,45 @@ class FastSampler:
         # Every block's modulation linear as one (depth * 7d) x d matrix, plus the final layer's.
         self.mod_weight = torch.cat([blk.modulation[1].weight for blk in dit.blocks]).detach()
         self.mod_bias = torch.cat([blk.modulation[1].bias for blk in dit.blocks]).detach()
+        # The cross-attention weights of all blocks, stacked for the per-chunk fold.
+        heads, d = self.config.heads, self.config.d_model
+        crosses = [blk.cross for blk in dit.blocks]
+        self.kv_weight = torch.stack([ca.kv.weight for ca in crosses]).detach()  # (L, 2d, S)
+        self.kv_bias = torch.stack([ca.kv.bias for ca in crosses]).detach()
+        self.q_weight = torch.stack([ca.q.weight for ca in crosses]).detach().view(-1, heads, d // heads, d)
+        self.q_bias = torch.stack([ca.q.bias for ca in crosses]).detach().view(-1, heads, d // heads)
+        self.out_weight = torch.stack([ca.proj.weight for ca in crosses]).detach().view(-1, d, heads, d // heads)
+        self.out_bias = torch.stack([ca.proj.bias for ca in crosses]).detach()
+        self.norm_gamma = torch.stack([blk.norm2.weight for blk in dit.blocks]).detach()
+        self.norm_beta = torch.stack([blk.norm2.bias for blk in dit.blocks]).detach()
         self.times = flow.euler_times(steps).to(device)
         self._encode = self._encode_eager
         self._step = self.step
+        self._cpu = False
         if compile:
             self._compile(device)
 
     def _compile(self, device: torch.device) -> None:
+        # The weights of this private copy never change, so dynamo need not guard on the modules' state:
+        # that guard check alone cost ~0.5 ms per call at 20 calls a chunk.
+        options = {"guard_filter_fn": torch.compiler.skip_guard_on_all_nn_modules_unsafe}
+        self._cpu = device.type == "cpu"
         try:
-            self._step = torch.compile(self.step, dynamic=False)
-            self._encode = torch.compile(self._encode_eager, dynamic=False)
+            self._step = torch.compile(self.step, dynamic=False, options=options)
+            self._encode = torch.compile(self._encode_eager, dynamic=False, options=options)
         except Exception as error:  # no compiler backend on this platform: stay eager, say so once
             warnings.warn(f"torch.compile unavailable ({error}); the fast sampler runs eager", stacklevel=2)
 
     def _compiling(self):
-        """Inductor reads `freezing` when it compiles, which happens lazily at a call: set it around every call.
+        """Inductor reads its config when it compiles, which happens lazily at a call: patch it around every call.
 
-        Freezing treats the weights as constants, so oneDNN can prepack them (AMX bf16 on this CPU) and fold
-        constant subexpressions; it is a global inductor setting, patched only for our calls.
+        `freezing` treats the weights as constants, so oneDNN prepacks them (AMX bf16 on this CPU) and
+        constant subexpressions fold; `cpp_wrapper` drives the kernels of a graph from C++ instead of Python
+        (measured: 114 -> 72 ms for a 4-block DiT chunk). Both are global settings, patched only for our calls.
         """
-        return torch._inductor.config.patch(freezing=True)
+        if not self._cpu:
+            return contextlib.nullcontext()
+        return torch._inductor.config.patch(freezing=True, cpp_wrapper=True)
 
     def _encode_eager(self, images: torch.Tensor) -> torch.Tensor:
         """(N, 2, 3, h, w) uint8 -> (N, sequence_dim) fp32."""
@@ -193,28 +217,25 @@ class FastSampler:
         heads, dh = c.heads, d // c.heads
         cond = tokens.float() + dit.sequence_positions  # (B, To, S)
         to = cond.shape[1]
-        cross_a, cross_c, cross_b, cross_bias = [], [], [], []
-        for i, blk in enumerate(dit.blocks):
-            ca = blk.cross
-            key, value = ca.kv(cond).view(b, to, 2, heads, dh).unbind(2)  # (B, To, H, dh)
-            wq = ca.q.weight.view(heads, dh, d)
-            a = torch.einsum("hed,bjhe->bdhj", wq, key) / math.sqrt(dh)  # (B, d, H, To)
-            cq = torch.einsum("he,bjhe->bhj", ca.q.bias.view(heads, dh), key) / math.sqrt(dh)
-            gamma, beta = blk.norm2.weight, blk.norm2.bias
-            cross_c.append((torch.einsum("d,bdhj->bhj", beta, a) + cq).reshape(b, 1, heads * to))
-            cross_a.append((gamma[None, :, None, None] * a).reshape(b, d, heads * to))
-            vo = torch.einsum("bjhe,ohe->bhjo", value, ca.proj.weight.view(d, heads, dh)).reshape(b, heads * to, d)
-            g = gate2[:, :, i]  # (S, B, d)
-            cross_b.append(vo[None] * g[:, :, None, :])
-            cross_bias.append((ca.proj.bias * g)[:, :, None, :])
-        return {
+        # All blocks at once (l: block, j: visual token, h: head, e: within a head).
+        kv = torch.einsum("bjs,lks->lbjk", cond, self.kv_weight) + self.kv_bias[:, None, None]
+        key, value = kv.view(c.depth, b, to, 2, heads, dh).unbind(3)  # (L, B, To, H, dh)
+        a = torch.einsum("lhed,lbjhe->lbdhj", self.q_weight, key) / math.sqrt(dh)  # (L, B, d, H, To)
+        cq = torch.einsum("lhe,lbjhe->lbhj", self.q_bias, key) / math.sqrt(dh)
+        cross_c = (torch.einsum("ld,lbdhj->lbhj", self.norm_beta, a) + cq).reshape(c.depth, b, 1, heads * to)
+        cross_a = (self.norm_gamma[:, None, :, None, None] * a).reshape(c.depth, b, d, heads * to)
+        vo = torch.einsum("lbjhe,lohe->lbhjo", value, self.out_weight).reshape(c.depth, b, heads * to, d)
+        gate2 = gate2.permute(0, 2, 1, 3)  # (S, L, B, d)
+        tensors = {
             "mods": mods,
             "final_mod": final_mod,
-            "cross_a": torch.stack(cross_a),  # (depth, B, d, H*To), same for every step
-            "cross_c": torch.stack(cross_c),
-            "cross_b": torch.stack(cross_b, dim=1),  # (S, depth, B, H*To, d)
-            "cross_bias": torch.stack(cross_bias, dim=1),  # (S, depth, B, 1, d)
+            "cross_a": cross_a,  # (L, B, d, H*To), the same for every step
+            "cross_c": cross_c,  # (L, B, 1, H*To)
+            "cross_b": vo[None] * gate2[:, :, :, None, :],  # (S, L, B, H*To, d), the gate folded in
+            "cross_bias": (self.out_bias[None, :, None, :] * gate2)[:, :, :, None, :],  # (S, L, B, 1, d)
         }
+        # Contiguous per-step slices: the compiled step would otherwise copy strided inputs at every call.
+        return {name: t.to(torch.float32).contiguous() for name, t in tensors.items()}
 
     @torch.inference_mode()
     def sample(
