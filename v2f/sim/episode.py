@@ -68,6 +68,7 @@ def run_episode(
     sim_config: SimConfig | None = None,
     max_seconds: float | None = None,
     record: bool = True,
+    stop_on_success: bool = False,
 ) -> EpisodeRecord:
     """Reset a world for `instance`, run `controller` until it is done or the task's time is up."""
     base = sim_config or SimConfig()
@@ -93,7 +94,7 @@ def run_episode(
             robot.command_gripper(command.gripper)
             robot.step()
             monitor.update(robot.data, robot.ft.read())
-            if controller.done:
+            if controller.done or (stop_on_success and monitor.success()):
                 break
             obs = robot.observe() if config.render else robot.observe_state()
         episode.handover_index = controller.handover_step if controller.handover_step is not None else 0

@@ -1,0 +1,126 @@
+"""`v2f eval policy`: a trained contact policy, closed loop in simulation, from the expert's handover.
+
+The approach is the scripted expert's (the pointing-driven approach is `v2f run`'s); at the
+handover the policy takes over in the handover frame and runs its chunks: execute the first
+`action_execute` steps of each 64-step chunk, then predict again. Each trial's force statistic is
+compared with the scripted expert's on the same scene (the paper's force-fidelity cost).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from v2f.geometry import Pose
+from v2f.robot import Observation
+from v2f.sim.episode import EpisodeRecord, run_episode
+from v2f.sim.robot import SimConfig
+from v2f.sim.tasks import make_expert, make_task
+from v2f.sim.tasks.expert import Command, Expert, Script
+
+
+def to_policy_observation(obs: Observation):
+    from contact_policy.policy import PolicyObservation
+
+    return PolicyObservation(
+        rgb_fixed=obs.rgb_fixed, rgb_wrist=obs.rgb_wrist, tcp_pose=obs.tcp_pose.as_vector(),
+        gripper=obs.gripper, wrench=obs.wrench_tcp,
+    )
+
+
+def command_from_action(obs: Observation, action: np.ndarray) -> Command:
+    """Turn one row of `data/action` (position delta, rotation-vector delta, gripper) into a target."""
+    import mujoco
+
+    rotation = np.empty(4)
+    angle = float(np.linalg.norm(action[3:6]))
+    axis = action[3:6] / angle if angle > 1e-12 else np.array([1.0, 0.0, 0.0])
+    mujoco.mju_axisAngle2Quat(rotation, axis, angle)
+    target_quat = np.empty(4)
+    mujoco.mju_mulQuat(target_quat, rotation, obs.tcp_pose.quaternion)
+    target = Pose(obs.tcp_pose.position + action[:3], target_quat / np.linalg.norm(target_quat))
+    return Command(target, float(np.clip(action[6], 0.0, 1.0)))
+
+
+class PolicyAfterHandover(Expert):
+    """The expert's approach, then the policy's chunks until the episode ends."""
+
+    def __init__(self, instance, rng, policy, gripper_during_approach: float = 0.0) -> None:
+        super().__init__(instance, rng)
+        self.policy = policy
+        self.gripper_during_approach = gripper_during_approach
+        self.predicted_forces: list[np.ndarray] = []
+
+    def script(self, obs: Observation) -> Script:
+        handover = yield from self.approach(obs, gripper=self.gripper_during_approach)
+        obs = yield Command(handover, self.gripper_during_approach)
+        self.policy.reset(handover_pose=obs.tcp_pose.as_vector())
+        execute = self.policy.config.action_execute
+        while True:
+            chunk = self.policy.predict_chunk(to_policy_observation(obs))
+            for k in range(execute):
+                if k:
+                    self.policy.observe(to_policy_observation(obs))
+                if chunk.forces is not None:
+                    self.predicted_forces.append(chunk.forces[k])
+                obs = yield command_from_action(obs, chunk.actions[k])
+
+
+@dataclass
+class PolicyEvalReport:
+    task: str
+    trials: int
+    successes: int
+    force_costs: list[float] = field(default_factory=list)
+    episodes: list[dict] = field(default_factory=list)
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.trials if self.trials else 0.0
+
+    @property
+    def force_cost_n(self) -> float:
+        return float(np.mean(self.force_costs)) if self.force_costs else 0.0
+
+    def to_json(self) -> dict:
+        return {"task": self.task, "success_rate": self.success_rate, "force_cost_n": self.force_cost_n,
+                "trials": self.trials, "episodes": self.episodes}
+
+
+def evaluate_policy(
+    policy_factory: Callable[[], object],
+    task_name: str,
+    trials: int,
+    seed: int = 10_000,
+    region: str = "train",
+    variant: str = "seen",
+    on_trial: Callable[[dict], None] = lambda _: None,
+) -> PolicyEvalReport:
+    """Run `trials` seeded episodes with the policy after the expert's approach; compare to the expert."""
+    from v2f.sim.tasks.insertion import CONNECTORS, grip_closure
+
+    task = make_task(task_name)
+    policy = policy_factory()
+    grip = grip_closure(CONNECTORS[task_name]) if task_name in CONNECTORS else 0.0
+    report = PolicyEvalReport(task_name, 0, 0)
+    for k in range(trials):
+        instance = task.sample(seed + k, region, variant)
+        controller = PolicyAfterHandover(instance, np.random.default_rng([seed + k, 11]), policy, grip)
+        episode: EpisodeRecord = run_episode(task, instance, controller, SimConfig(), record=False,
+                                             stop_on_success=True)
+        expert = run_episode(task, instance, make_expert(instance, seed + k), SimConfig(render=False), record=False)
+        cost = abs(episode.force_statistic - expert.force_statistic)
+        report.trials += 1
+        report.successes += int(episode.success)
+        report.force_costs.append(cost)
+        trial = {"seed": seed + k, "success": episode.success, "force_statistic_n": episode.force_statistic,
+                 "expert_force_statistic_n": expert.force_statistic, "force_cost_n": cost,
+                 "summary": episode.summary}
+        report.episodes.append(trial)
+        on_trial(trial)
+    return report
+
+
+__all__ = ["PolicyAfterHandover", "PolicyEvalReport", "command_from_action", "evaluate_policy"]
