@@ -54,6 +54,7 @@ def _add_backend_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--checkpoint", help="keypoint head checkpoint folder, or the local Qwen2.5-VL folder for --backend hf"
     )
+    parser.add_argument("--adapter", help="LoRA adapter folder (from v2f train pointer --vlm) for --backend hf")
     parser.add_argument("--url", help="OpenAI-compatible base URL for --backend http, e.g. http://127.0.0.1:8000/v1")
     parser.add_argument("--model", help="model name to request from --url")
     parser.add_argument(
@@ -66,7 +67,7 @@ def _add_backend_arguments(parser: argparse.ArgumentParser) -> None:
 def _pointer(args: argparse.Namespace):
     from pointing.pointer import load_pointer
 
-    return load_pointer(args.backend, args.checkpoint, args.url, args.model, args.answer_format)
+    return load_pointer(args.backend, args.checkpoint, args.url, args.model, args.answer_format, args.adapter)
 
 
 # -- v2f annotate -------------------------------------------------------------------------------
@@ -124,11 +125,42 @@ def _point(args: argparse.Namespace) -> int:
 # -- v2f train pointer --------------------------------------------------------------------------
 
 
+def _train_lora(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from pointing.qwen_backend import QwenPointer
+    from pointing.qwen_lora import LoraConfig, lora_finetune, save_adapter
+    from pointing.records import read_records
+
+    defaults = LoraConfig()
+    config = LoraConfig(steps=args.steps or defaults.steps, lr=args.lr or defaults.lr, seed=args.seed or defaults.seed)
+    records = read_records(args.annotations)
+    pointer = QwenPointer.from_pretrained(args.vlm, answer_format=args.answer_format)
+    bar = tqdm(total=config.steps, desc="train pointer (LoRA)", file=sys.stderr, disable=args.quiet)
+
+    def progress(step: int, loss: float) -> None:
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss:.3f}")
+
+    tuned, losses = lora_finetune(pointer, records, args.annotations, config, progress)
+    bar.close()
+    save_adapter(tuned, args.out)
+    tail = losses[-min(20, len(losses)) :]
+    figures = {"out": str(Path(args.out).resolve()), "steps": config.steps, "final_loss": sum(tail) / len(tail)}
+    if args.json:
+        print_json(figures)
+    _say(f"saved the LoRA adapter in {args.out} (use --backend hf --checkpoint {args.vlm} --adapter {args.out})")
+    return 0
+
+
 @_known_errors
 def _train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from pointing.keypoint_training import train_config, train_pointer_from_annotations
+
+    if args.vlm:
+        return _train_lora(args)
 
     config = train_config(
         args.preset,
@@ -301,6 +333,8 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     train.add_argument("--lr", type=float, help="peak learning rate (overrides the preset)")
     train.add_argument("--seed", type=int, help="random seed (default 0)")
     train.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    train.add_argument("--vlm", help="LoRA-fine-tune this local Qwen2.5-VL folder instead (adapter written to --out)")
+    train.add_argument("--answer-format", default="embodied-r1", help="answer format the VLM learns (with --vlm)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.add_argument("--json", action="store_true", help="print the training report as one JSON object")
     train.set_defaults(handler=_train)

@@ -200,12 +200,13 @@ class QwenFormat:
             }
             for p in points
         ]
-        return "```json\n" + json.dumps(entries, indent=2) + "\n```"
+        return "```json\n" + json.dumps(entries) + "\n```"
 
     def parse(self, text: str, width: int, height: int) -> list[Pixel]:
         resized_width, resized_height = self.input_size(width, height)
-        fenced = re.findall(r"```(?:json)?\s*(.*?)```", text, re.DOTALL)
-        body = fenced[-1] if fenced else text
+        fenced = [block for block in re.findall(r"```(?:json)?\s*(.*?)```", text, re.DOTALL) if block.strip()]
+        with_points = [block for block in fenced if "point_2d" in block]
+        body = (with_points or fenced or [text])[-1]
         pairs = None
         try:
             value = json.loads(body.strip())

@@ -65,7 +65,9 @@ class TrainConfig:
     word_dropout: float = 0.1
     filler_prob: float = 0.3  # chance of inserting a filler word into an instruction
     seed: int = 0
-    threads: int = 0  # torch threads; 0 keeps torch's default
+    # torch threads; 0 keeps torch's default. On a machine shared with other jobs, 1 is often
+    # several times faster than 2 (threads that wait on each other spin).
+    threads: int = 0
 
 
 TRAIN_PRESETS = {
@@ -203,8 +205,18 @@ def train_keypoint_head(
     progress: Callable[[int, float], None] | None = None,
 ) -> tuple[KeypointHead, float]:
     """A head fitted to `examples`; returns it (in eval mode) and the final smoothed loss."""
+    previous_threads = torch.get_num_threads()
     if config.threads:
         torch.set_num_threads(config.threads)
+    try:
+        return _train(examples, config, progress)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _train(
+    examples: Sequence[Example], config: TrainConfig, progress: Callable[[int, float], None] | None
+) -> tuple[KeypointHead, float]:
     torch.manual_seed(config.seed)
     rng = random.Random(config.seed)
     model = KeypointHead(PRESETS[config.head]).train()

@@ -31,9 +31,11 @@ def load_pointer(
     url: str | None = None,
     model: str | None = None,
     answer_format: str = "embodied-r1",
+    adapter: str | None = None,
 ) -> Pointer:
     """The named backend: `keypoint` (a checkpoint folder, or the shipped default), `hf` (a local
-    Qwen2.5-VL folder), `http` (an OpenAI-compatible server at `url`, serving `model`)."""
+    Qwen2.5-VL folder, optionally with a LoRA `adapter`), `http` (an OpenAI-compatible server at
+    `url`, serving `model`)."""
     if backend == "keypoint":
         from pointing.keypoint_head import load_keypoint_pointer
 
@@ -43,7 +45,7 @@ def load_pointer(
             raise BackendError("the hf backend needs --checkpoint: a local Qwen2.5-VL model folder")
         from pointing.qwen_backend import QwenPointer
 
-        return QwenPointer.from_pretrained(checkpoint, answer_format=answer_format)
+        return QwenPointer.from_pretrained(checkpoint, answer_format=answer_format, adapter=adapter)
     if backend == "http":
         if url is None:
             raise BackendError("the http backend needs --url, e.g. http://127.0.0.1:8000/v1")
