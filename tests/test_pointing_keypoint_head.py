@@ -1,6 +1,7 @@
 """The keypoint head: translation equivariance, checkpoints, augmentation, and a trained head that
 finds targets in the half of the table it never saw, also under unseen phrasings."""
 
+import json
 import random
 
 import numpy as np
@@ -107,3 +108,25 @@ def test_a_head_trained_on_one_half_of_the_table_finds_targets_in_the_other(scen
         assert in_mask >= 0.9, results
         assert all(r.median_px_error <= 2.0 for r in results), results
         assert all(r.median_3d_error_m <= 0.01 for r in results), results
+
+
+def test_v2f_train_pointer_trains_on_auto_annotations_and_bench_reports_latency(scenes, tmp_path, capsys):
+    from pointing_stores import write_demo_store
+
+    from cli.main import main
+    from pointing.keypoint_head import load_keypoint_pointer
+
+    train, _ = scenes
+    store = write_demo_store(tmp_path / "demos.zarr", train[:6])
+    labels, out = tmp_path / "labels.jsonl", tmp_path / "head"
+    assert main(["annotate", str(store), "--out", str(labels), "--auto"]) == 0
+    argv = ["train", "pointer", "--annotations", str(labels), "--out", str(out), "--preset", "quick"]
+    assert main([*argv, "--head", "tiny", "--steps", "5", "--threads", "1", "--quiet", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["steps"] == 5 and report["train_in_mask_rate"] is not None and report["final_loss"] > 0
+    assert load_keypoint_pointer(out).point(train[0].image, train[0].instruction)
+    assert main(["bench", "pointer", "--checkpoint", str(out), "--calls", "3", "--threads", "1", "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["median_ms"] > 0 and figures["p95_ms"] >= figures["median_ms"] and figures["calls"] == 3
+    assert main(["train", "pointer", "--annotations", str(tmp_path / "none.jsonl"), "--out", str(out)]) == 2
+    assert "no such annotation file" in capsys.readouterr().err
