@@ -18,6 +18,7 @@ import contextlib
 import copy
 import itertools
 import math
+import types
 import warnings
 
 import torch
@@ -68,6 +69,22 @@ def fold_batchnorm(module: nn.Module) -> nn.Module:
             setattr(module, conv_name, fuse_conv_bn_eval(conv.eval(), bn.eval()))
             setattr(module, bn_name, nn.Identity())
     return module
+
+
+_instances = itertools.count()
+
+
+def _private_method(method):
+    """The bound method with a function of its own code object.
+
+    Dynamo keeps compiled graphs per code object and, with frozen weights, a graph is valid only for the
+    instance it was traced on; every instance of a class shares its methods' code, so two samplers
+    in one process (two checkpoints, say) would otherwise run the first one's weights.
+    """
+    function = method.__func__
+    code = function.__code__.replace(co_name=f"{function.__name__}_{next(_instances)}")
+    private = types.FunctionType(code, function.__globals__, code.co_name, function.__defaults__, function.__closure__)
+    return types.MethodType(private, method.__self__)
 
 
 class _EulerStep(nn.Module):
@@ -162,12 +179,13 @@ class FastSampler:
 
     def _compile(self, device: torch.device) -> None:
         # The weights of this private copy never change, so dynamo need not guard on the modules' state:
-        # that guard check alone cost ~0.5 ms per call at 20 calls a chunk.
+        # that guard check alone cost ~0.5 ms per call at 20 calls a chunk. Each sampler compiles its own
+        # copy of the code (see `_private_method`), so no other sampler can hit its frozen graphs.
         options = {"guard_filter_fn": torch.compiler.skip_guard_on_all_nn_modules_unsafe}
         self._cpu = device.type == "cpu"
         try:
-            self._step = torch.compile(self.step, dynamic=False, options=options)
-            self._encode = torch.compile(self._encode_eager, dynamic=False, options=options)
+            self._step = torch.compile(_private_method(self.step.forward), dynamic=False, options=options)
+            self._encode = torch.compile(_private_method(self._encode_eager), dynamic=False, options=options)
         except Exception as error:  # no compiler backend on this platform: stay eager, say so once
             warnings.warn(f"torch.compile unavailable ({error}); the fast sampler runs eager", stacklevel=2)
 

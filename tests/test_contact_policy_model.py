@@ -231,3 +231,19 @@ def test_bad_observations_are_clear_errors(field, value, message):
     obs = dataclasses.replace(observation(np.random.default_rng(0)), **{field: value})
     with pytest.raises(ObservationError, match=message):
         policy.predict_chunk(obs)
+
+
+def test_compiled_fast_samplers_of_two_models_in_one_process_each_match_their_own_plain_one():
+    """The compiled path (the default) freezes weights into its graph: a second model must not reuse the first's."""
+    config = dataclasses.replace(tiny_config(), depth=1)
+    batch = random_batch(config, batch=1)
+    noise = torch.randn(1, config.action_horizon, config.action_dim)
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        model = ForceFlow(config).eval()
+        randomize_zero_init(model, seed=seed, std=0.2)
+        reference = model.sample(batch, noise, steps=3)
+        fast = FastSampler(model, 3, dtype="fp32", compile=True)
+        tokens = fast.encode_images(batch.images.flatten(0, 1)).view(1, config.obs_horizon, -1)
+        out = fast.sample(tokens, batch.state, batch.force_history, noise)
+        assert (out - reference).abs().max() < 1e-4, f"model {seed}"
