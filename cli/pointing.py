@@ -178,7 +178,7 @@ def _train(args: argparse.Namespace) -> int:
         if step % 10 == 0:
             bar.set_postfix(loss=f"{loss:.3f}")
 
-    report = train_pointer_from_annotations(args.annotations, args.out, config, progress)
+    report = train_pointer_from_annotations(args.annotations, args.out, config, progress, init=args.init)
     bar.close()
     figures = {"out": str(Path(args.out).resolve()), **report.__dict__}
     if args.json:
@@ -333,6 +333,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     train.add_argument("--lr", type=float, help="peak learning rate (overrides the preset)")
     train.add_argument("--seed", type=int, help="random seed (default 0)")
     train.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    train.add_argument("--init", help="keypoint head checkpoint (same head preset) to train further")
     train.add_argument("--vlm", help="LoRA-fine-tune this local Qwen2.5-VL folder instead (adapter written to --out)")
     train.add_argument("--answer-format", default="embodied-r1", help="answer format the VLM learns (with --vlm)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")

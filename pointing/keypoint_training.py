@@ -36,6 +36,7 @@ from pointing.keypoint_head import (
     cell_centres,
     encode_instructions,
     images_to_tensor,
+    load_checkpoint,
     save_checkpoint,
     soft_argmax,
 )
@@ -203,23 +204,31 @@ def train_keypoint_head(
     examples: Sequence[Example],
     config: TrainConfig = TrainConfig(),
     progress: Callable[[int, float], None] | None = None,
+    init: KeypointHead | None = None,
 ) -> tuple[KeypointHead, float]:
-    """A head fitted to `examples`; returns it (in eval mode) and the final smoothed loss."""
+    """A head fitted to `examples` (starting from `init`'s weights when given, e.g. to train a
+    checkpoint further); returns it in eval mode and the final smoothed loss."""
     previous_threads = torch.get_num_threads()
     if config.threads:
         torch.set_num_threads(config.threads)
     try:
-        return _train(examples, config, progress)
+        return _train(examples, config, progress, init)
     finally:
         torch.set_num_threads(previous_threads)
 
 
 def _train(
-    examples: Sequence[Example], config: TrainConfig, progress: Callable[[int, float], None] | None
+    examples: Sequence[Example],
+    config: TrainConfig,
+    progress: Callable[[int, float], None] | None,
+    init: KeypointHead | None,
 ) -> tuple[KeypointHead, float]:
     torch.manual_seed(config.seed)
     rng = random.Random(config.seed)
-    model = KeypointHead(PRESETS[config.head]).train()
+    model = KeypointHead(PRESETS[config.head])
+    if init is not None:
+        model.load_state_dict(init.state_dict())
+    model.train()
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
 
     def learning_rate(step: int) -> float:
@@ -260,12 +269,15 @@ def train_pointer_from_annotations(
     out: str | os.PathLike,
     config: TrainConfig = TrainConfig(),
     progress: Callable[[int, float], None] | None = None,
+    init: str | os.PathLike | None = None,
 ) -> TrainReport:
-    """`v2f train pointer`: train on a records JSONL, save the checkpoint in `out`, report."""
+    """`v2f train pointer`: train on a records JSONL (from scratch, or further from the checkpoint
+    `init`, which must have the config's head), save the checkpoint in `out`, report."""
     records = read_records(annotations)
     examples = load_examples(records, annotations)
+    start = load_checkpoint(init, expected=PRESETS[config.head]) if init is not None else None
     started = time.perf_counter()
-    model, final_loss = train_keypoint_head(examples, config, progress)
+    model, final_loss = train_keypoint_head(examples, config, progress, init=start)
     seconds = time.perf_counter() - started
     pointer = KeypointPointer(model)
     errors, inside = [], []
@@ -285,6 +297,7 @@ def train_pointer_from_annotations(
     training = {
         "annotations": str(Path(annotations).resolve()),
         "records": len(examples),
+        "init": str(Path(init).resolve()) if init is not None else None,
         "image_size": list(examples[0].image.shape[1::-1]),
         "train_config": _jsonable(asdict(config)),
         "report": asdict(report),

@@ -128,5 +128,10 @@ def test_v2f_train_pointer_trains_on_auto_annotations_and_bench_reports_latency(
     assert main(["bench", "pointer", "--checkpoint", str(out), "--calls", "3", "--threads", "1", "--json"]) == 0
     figures = json.loads(capsys.readouterr().out)
     assert figures["median_ms"] > 0 and figures["p95_ms"] >= figures["median_ms"] and figures["calls"] == 3
+    more = ["train", "pointer", "--annotations", str(labels), "--out", str(tmp_path / "more"), "--init", str(out)]
+    more += ["--preset", "quick", "--steps", "3", "--threads", "1", "--quiet"]
+    assert main([*more, "--head", "tiny"]) == 0
+    assert main([*more, "--head", "small"]) == 2  # a checkpoint of another head cannot be trained further
+    assert "checkpoint config differs in channels" in capsys.readouterr().err
     assert main(["train", "pointer", "--annotations", str(tmp_path / "none.jsonl"), "--out", str(out)]) == 2
     assert "no such annotation file" in capsys.readouterr().err
