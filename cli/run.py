@@ -1,0 +1,82 @@
+"""`v2f run`: one instruction to a finished (or cleanly failed) contact task on the simulated robot."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from cli.output import print_json
+
+if TYPE_CHECKING:
+    from cli.main import CommandGroups
+
+MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
+def _default_policy(task: str) -> Path:
+    path = MODELS / "policies" / task
+    if not (path / "checkpoint.pt").exists():
+        from v2f.errors import ConfigError
+
+        raise ConfigError(
+            f"no default contact policy for task {task!r} in {path}: train one with `v2f train policy --dataset "
+            f"DEMOS --preset sim --out {path}` or pass --policy DIR"
+        )
+    return path
+
+
+def _run(args: argparse.Namespace) -> int:
+    from contact_policy.policy import ForceFlowPolicy
+    from pointing.pointer import load_pointer
+    from v2f.handover import V2FConfig, V2FEpisode, task_from_instruction
+    from v2f.sim.tasks import make_task
+
+    from contact_policy.errors import ContactPolicyError
+    from pointing.errors import PointingError
+
+    task_name = args.task or task_from_instruction(args.instruction)
+    task = make_task(task_name)
+    instance = task.sample(args.seed, args.region)
+    try:
+        pointer = None if args.pointer == "oracle" else load_pointer(args.pointer_backend, args.pointer, url=args.url)
+        policy = ForceFlowPolicy.from_checkpoint(args.policy or _default_policy(task_name), device=args.device)
+    except (PointingError, ContactPolicyError) as error:
+        print(f"v2f: error: {error}", file=sys.stderr)
+        return 2
+    rrd = Path(args.rrd or f"runs/{task_name}_{args.region}_{args.seed}.rrd")
+    print(f"[v2f run] {task_name} ({args.region}, seed {args.seed}): {args.instruction!r}", file=sys.stderr)
+    result = V2FEpisode(task, instance, pointer, policy, V2FConfig(), rrd=rrd, seed=args.seed).run(args.instruction)
+    figures = result.to_json()
+    if args.json:
+        print_json(figures)
+    for key in ("success", "reason", "pixel", "waypoint", "planning_ms", "stage_seconds", "peak_force_n",
+                "force_statistic_n", "rrd"):
+        print(f"{key:18s} {figures[key]}", file=sys.stderr)
+    if args.spawn:
+        import subprocess
+
+        subprocess.Popen(["rerun", str(rrd)])
+    return 0 if result.success else 1
+
+
+def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:
+    from v2f.sim.tasks import REGION_NAMES, TASK_NAMES
+
+    run = commands.add_parser("run", help="point, plan, hand over and feel: one instruction on the simulated xArm6")
+    run.add_argument("--instruction", required=True, help='e.g. "press the bottle"')
+    run.add_argument("--task", choices=TASK_NAMES, help="default: told from the instruction")
+    run.add_argument("--region", default="train", choices=REGION_NAMES)
+    run.add_argument("--seed", type=int, default=0, help="the scene's seed")
+    run.add_argument("--pointer", default=None,
+                     help="keypoint-head checkpoint, a Qwen2.5-VL folder (with --pointer-backend hf), or 'oracle' "
+                          "(the ground-truth keypoint); default: the shipped keypoint head")
+    run.add_argument("--pointer-backend", default="keypoint", choices=("keypoint", "hf", "http"))
+    run.add_argument("--url", default=None, help="OpenAI-compatible server for --pointer-backend http")
+    run.add_argument("--policy", default=None, help="contact-policy checkpoint folder; default: models/policies/TASK")
+    run.add_argument("--device", default="cpu")
+    run.add_argument("--rrd", default=None, help="recording path (default runs/TASK_REGION_SEED.rrd)")
+    run.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the recording")
+    run.add_argument("--json", action="store_true")
+    run.set_defaults(handler=_run)
