@@ -41,6 +41,7 @@ class TrainResult:
     checkpoint: Path
     seconds: float  # wall time of this run (not of earlier runs that it resumed)
     model: ForceFlow  # the EMA model, eval mode
+    rank: int = 0  # this process's rank (0 without torchrun); only rank 0 writes checkpoints and metrics
 
 
 @dataclass(frozen=True)
@@ -231,7 +232,7 @@ def train_policy(
         path = save()
     if proc.world > 1:
         dist.barrier()
-    return TrainResult(step, last_loss, path, time.perf_counter() - started, ema)
+    return TrainResult(step, last_loss, path, time.perf_counter() - started, ema, proc.rank)
 
 
 class _MetricsLog:
