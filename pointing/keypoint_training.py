@@ -66,6 +66,7 @@ class TrainConfig:
     word_dropout: float = 0.1
     filler_prob: float = 0.3  # chance of inserting a filler word into an instruction
     seed: int = 0
+    checkpoint_every: int = 100  # steps between snapshots of the checkpoint while training (0: only at the end)
     # torch threads; 0 keeps torch's default. On a machine shared with other jobs, 1 is often
     # several times faster than 2 (threads that wait on each other spin).
     threads: int = 0
@@ -205,14 +206,16 @@ def train_keypoint_head(
     config: TrainConfig = TrainConfig(),
     progress: Callable[[int, float], None] | None = None,
     init: KeypointHead | None = None,
+    snapshot: Callable[[KeypointHead, int, float], None] | None = None,
 ) -> tuple[KeypointHead, float]:
     """A head fitted to `examples` (starting from `init`'s weights when given, e.g. to train a
-    checkpoint further); returns it in eval mode and the final smoothed loss."""
+    checkpoint further); returns it in eval mode and the final smoothed loss. `snapshot(model,
+    step, loss)` is called every `config.checkpoint_every` steps (the model in eval mode)."""
     previous_threads = torch.get_num_threads()
     if config.threads:
         torch.set_num_threads(config.threads)
     try:
-        return _train(examples, config, progress, init)
+        return _train(examples, config, progress, init, snapshot)
     finally:
         torch.set_num_threads(previous_threads)
 
@@ -222,6 +225,7 @@ def _train(
     config: TrainConfig,
     progress: Callable[[int, float], None] | None,
     init: KeypointHead | None,
+    snapshot: Callable[[KeypointHead, int, float], None] | None,
 ) -> tuple[KeypointHead, float]:
     torch.manual_seed(config.seed)
     rng = random.Random(config.seed)
@@ -261,6 +265,15 @@ def _train(
         smoothed = loss.item() if math.isnan(smoothed) else 0.95 * smoothed + 0.05 * loss.item()
         if progress is not None:
             progress(step + 1, smoothed)
+        done = step + 1
+        if (
+            snapshot is not None
+            and config.checkpoint_every
+            and done % config.checkpoint_every == 0
+            and done < config.steps
+        ):
+            snapshot(model.eval(), done, smoothed)
+            model.train()
     return model.eval(), smoothed
 
 
@@ -276,8 +289,20 @@ def train_pointer_from_annotations(
     records = read_records(annotations)
     examples = load_examples(records, annotations)
     start = load_checkpoint(init, expected=PRESETS[config.head]) if init is not None else None
+    about = {
+        "annotations": str(Path(annotations).resolve()),
+        "records": len(examples),
+        "init": str(Path(init).resolve()) if init is not None else None,
+        "image_size": list(examples[0].image.shape[1::-1]),
+        "train_config": _jsonable(asdict(config)),
+    }
+
+    def snapshot(model: KeypointHead, step: int, loss: float) -> None:
+        # An interrupted run leaves its latest snapshot, marked as such, instead of nothing.
+        save_checkpoint(model, out, training={**about, "snapshot": {"step": step, "loss": loss}})
+
     started = time.perf_counter()
-    model, final_loss = train_keypoint_head(examples, config, progress, init=start)
+    model, final_loss = train_keypoint_head(examples, config, progress, init=start, snapshot=snapshot)
     seconds = time.perf_counter() - started
     pointer = KeypointPointer(model)
     errors, inside = [], []
@@ -294,15 +319,7 @@ def train_pointer_from_annotations(
         train_median_px_error=float(np.median(errors)),
         train_in_mask_rate=float(np.mean(inside)) if inside else None,
     )
-    training = {
-        "annotations": str(Path(annotations).resolve()),
-        "records": len(examples),
-        "init": str(Path(init).resolve()) if init is not None else None,
-        "image_size": list(examples[0].image.shape[1::-1]),
-        "train_config": _jsonable(asdict(config)),
-        "report": asdict(report),
-    }
-    save_checkpoint(model, out, training=training)
+    save_checkpoint(model, out, training={**about, "report": asdict(report)})
     return report
 
 

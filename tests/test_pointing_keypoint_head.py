@@ -135,3 +135,12 @@ def test_v2f_train_pointer_trains_on_auto_annotations_and_bench_reports_latency(
     assert "checkpoint config differs in channels" in capsys.readouterr().err
     assert main(["train", "pointer", "--annotations", str(tmp_path / "none.jsonl"), "--out", str(out)]) == 2
     assert "no such annotation file" in capsys.readouterr().err
+
+
+def test_training_snapshots_the_model_while_it_runs():
+    image = np.full((64, 96, 3), 100, np.uint8)
+    examples = [Example(image, "tap the box", np.array([[40.0, 30.0]]))]
+    config = TrainConfig(head="tiny", steps=5, batch_size=2, crop=None, checkpoint_every=2, threads=1)
+    seen = []
+    train_keypoint_head(examples, config, snapshot=lambda model, step, loss: seen.append((step, model.training)))
+    assert seen == [(2, False), (4, False)]  # the final model is saved by the caller, not as a snapshot
