@@ -70,6 +70,8 @@ def _train(args: argparse.Namespace) -> int:
         "checkpoint": str(result.checkpoint),
         "seconds": result.seconds,
     }
+    if result.rank != 0:  # under torchrun one process reports for the run
+        return 0
     if args.json:
         print_json(summary)
     else:
