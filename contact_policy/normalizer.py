@@ -10,8 +10,9 @@ import torch
 from contact_policy.config import FORCE_DIM, MOTION_DIM, STATE_DIM
 from contact_policy.errors import CheckpointError
 
-# A dimension whose demonstrations never vary (say, a gripper that stays closed) maps to 0 with unit
-# scale rather than dividing by a zero range.
+# A dimension whose demonstrations never vary (say, a gripper that stays closed) maps to 0 going in and
+# back to its constant coming out: the network has nothing to learn there, and passing its output
+# through at unit scale would turn a small error in normalised units into metres or newtons.
 _MIN_RANGE = 1e-6
 
 
@@ -27,15 +28,15 @@ class MinMax:
         values = np.asarray(values, dtype=np.float64).reshape(-1, np.shape(values)[-1])
         return MinMax(values.min(axis=0), values.max(axis=0))
 
-    def _scale_offset(self) -> tuple[np.ndarray, np.ndarray]:
+    def _affine(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(scale, half_span, center): y = (x - center) * scale and x = y * half_span + center."""
         span = self.high - self.low
         wide = span > _MIN_RANGE
-        scale = np.where(wide, 2.0 / np.where(wide, span, 1.0), 1.0)
-        center = (self.high + self.low) / 2.0
-        return scale, center
+        scale = np.where(wide, 2.0 / np.where(wide, span, 1.0), 0.0)
+        return scale, np.where(wide, span / 2.0, 0.0), (self.high + self.low) / 2.0
 
     def normalize(self, x):
-        scale, center = self._scale_offset()
+        scale, _, center = self._affine()
         if isinstance(x, torch.Tensor):
             scale_t = torch.as_tensor(scale, dtype=x.dtype, device=x.device)
             center_t = torch.as_tensor(center, dtype=x.dtype, device=x.device)
@@ -43,12 +44,12 @@ class MinMax:
         return (np.asarray(x) - center) * scale
 
     def unnormalize(self, y):
-        scale, center = self._scale_offset()
+        _, half_span, center = self._affine()
         if isinstance(y, torch.Tensor):
-            scale_t = torch.as_tensor(scale, dtype=y.dtype, device=y.device)
+            half_t = torch.as_tensor(half_span, dtype=y.dtype, device=y.device)
             center_t = torch.as_tensor(center, dtype=y.dtype, device=y.device)
-            return y / scale_t + center_t
-        return np.asarray(y) / scale + center
+            return y * half_t + center_t
+        return np.asarray(y) * half_span + center
 
     def to_dict(self) -> dict:
         return {"low": self.low.tolist(), "high": self.high.tolist()}

@@ -80,10 +80,12 @@ def test_normalizer_round_trips_and_maps_to_unit_range(store):
     )
 
 
-def test_constant_dimension_maps_to_zero():
+def test_constant_dimension_maps_to_zero_and_back_to_its_constant():
     minmax = MinMax.fit(np.array([[1.0, 0.0], [1.0, 2.0]]))
     assert np.allclose(minmax.normalize(np.array([1.0, 1.0])), [0.0, 0.0])
     assert np.allclose(minmax.unnormalize(minmax.normalize(np.array([1.0, 2.0]))), [1.0, 2.0])
+    # Whatever the network says about a dimension the demonstrations never varied, the constant comes out.
+    assert np.allclose(minmax.unnormalize(np.array([0.3, 1.0])), [1.0, 2.0])
 
 
 def test_images_map_to_minus_one_one():

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+import zarr
 from contact_policy_stores import (  # noqa: F401  (one_thread is a fixture)
     HEIGHT,
     TOOL_DOWN,
@@ -123,6 +124,26 @@ def test_model_overfits_a_tiny_dataset(store, tmp_path):
     error = (sampled - batch.action).abs()
     assert result.loss < 0.1
     assert error.mean() < 0.15, f"mean abs error {error.mean():.3f} in normalised units"
+
+    # The same model through the run-time policy, fed the recorded episode from its handover on,
+    # predicts the recorded commands (base frame) and next-step wrenches: training and inference agree
+    # on frames, padding and normalisation.
+    root = zarr.open_group(store, mode="r")
+    data = {key: root[f"data/{key}"][:20] for key in ("rgb_fixed", "rgb_wrist", "tcp_pose", "gripper", "wrench")}
+    action = root["data/action"][:20]
+    policy = ForceFlowPolicy.from_checkpoint(tmp_path / "run", fast=False, euler_steps=8)
+    policy.reset()
+    handover, t = 4, 9
+    for step in range(handover, t + 1):
+        obs = PolicyObservation(
+            data["rgb_fixed"][step], data["rgb_wrist"][step], data["tcp_pose"][step], data["gripper"][step],
+            data["wrench"][step],
+        )  # fmt: skip
+        chunk = policy.predict_chunk(obs) if step == t else policy.observe(obs)
+    assert np.allclose(chunk.actions, action[t : t + 8], atol=1e-4)
+    wrench_range = np.ptp(data["wrench"][handover:20, 2])
+    force_error = np.abs(chunk.forces[:, 2] - data["wrench"][t + 1 : t + 9, 2]).mean()
+    assert force_error < 0.1 * wrench_range, f"force z error {force_error:.2f} N of a {wrench_range:.1f} N range"
 
 
 @pytest.mark.parametrize("dtype,tolerance", [("fp32", 1e-4), ("bf16", 0.1)])
