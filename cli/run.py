@@ -28,13 +28,12 @@ def _default_policy(task: str) -> Path:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from contact_policy.errors import ContactPolicyError
     from contact_policy.policy import ForceFlowPolicy
+    from pointing.errors import PointingError
     from pointing.pointer import load_pointer
     from v2f.handover import V2FConfig, V2FEpisode, task_from_instruction
     from v2f.sim.tasks import make_task
-
-    from contact_policy.errors import ContactPolicyError
-    from pointing.errors import PointingError
 
     task_name = args.task or task_from_instruction(args.instruction)
     task = make_task(task_name)
@@ -51,8 +50,17 @@ def _run(args: argparse.Namespace) -> int:
     figures = result.to_json()
     if args.json:
         print_json(figures)
-    for key in ("success", "reason", "pixel", "waypoint", "planning_ms", "stage_seconds", "peak_force_n",
-                "force_statistic_n", "rrd"):
+    for key in (
+        "success",
+        "reason",
+        "pixel",
+        "waypoint",
+        "planning_ms",
+        "stage_seconds",
+        "peak_force_n",
+        "force_statistic_n",
+        "rrd",
+    ):
         print(f"{key:18s} {figures[key]}", file=sys.stderr)
     if args.spawn:
         import subprocess
@@ -69,9 +77,12 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     run.add_argument("--task", choices=TASK_NAMES, help="default: told from the instruction")
     run.add_argument("--region", default="train", choices=REGION_NAMES)
     run.add_argument("--seed", type=int, default=0, help="the scene's seed")
-    run.add_argument("--pointer", default=None,
-                     help="keypoint-head checkpoint, a Qwen2.5-VL folder (with --pointer-backend hf), or 'oracle' "
-                          "(the ground-truth keypoint); default: the shipped keypoint head")
+    run.add_argument(
+        "--pointer",
+        default=None,
+        help="keypoint-head checkpoint, a Qwen2.5-VL folder (with --pointer-backend hf), or 'oracle' "
+        "(the ground-truth keypoint); default: the shipped keypoint head",
+    )
     run.add_argument("--pointer-backend", default="keypoint", choices=("keypoint", "hf", "http"))
     run.add_argument("--url", default=None, help="OpenAI-compatible server for --pointer-backend http")
     run.add_argument("--policy", default=None, help="contact-policy checkpoint folder; default: models/policies/TASK")

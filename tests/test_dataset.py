@@ -141,7 +141,7 @@ def _forceflow_store(path, frames=6, ends=(4, 6), codec="forceflow_jpeg"):
         for i in range(frames):
             frames_rgb[i, :, :, 0] = 40 * i  # a distinct red level per frame, smooth so JPEG keeps it
             frames_rgb[i, 100:140, 100:200] = (20, 200, 30)
-            ok, jpeg = cv2.imencode(
+            _, jpeg = cv2.imencode(
                 ".jpg", cv2.cvtColor(frames_rgb[i], cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90]
             )
             (folder / f"{i}.0.0.0").write_bytes(jpeg.tobytes())
