@@ -87,6 +87,22 @@ def _private_method(method):
     return types.MethodType(private, method.__self__)
 
 
+class _CompiledOrEager:
+    """Calls the compiled function; if the backend cannot compile (no C++ compiler, say), warns and stays eager."""
+
+    def __init__(self, compiled, eager) -> None:
+        self.compiled, self.eager = compiled, eager
+
+    def __call__(self, *args):
+        if self.compiled is not None:
+            try:
+                return self.compiled(*args)
+            except torch._dynamo.exc.BackendCompilerFailed as error:
+                warnings.warn(f"torch.compile failed ({error}); the fast sampler runs eager", stacklevel=2)
+                self.compiled = None
+        return self.eager(*args)
+
+
 class _EulerStep(nn.Module):
     """One Euler step of the DiT given the chunk's precomputed per-step tensors; holds the time-dependent weights."""
 
@@ -183,11 +199,10 @@ class FastSampler:
         # copy of the code (see `_private_method`), so no other sampler can hit its frozen graphs.
         options = {"guard_filter_fn": torch.compiler.skip_guard_on_all_nn_modules_unsafe}
         self._cpu = device.type == "cpu"
-        try:
-            self._step = torch.compile(_private_method(self.step.forward), dynamic=False, options=options)
-            self._encode = torch.compile(_private_method(self._encode_eager), dynamic=False, options=options)
-        except Exception as error:  # no compiler backend on this platform: stay eager, say so once
-            warnings.warn(f"torch.compile unavailable ({error}); the fast sampler runs eager", stacklevel=2)
+        step = torch.compile(_private_method(self.step.forward), dynamic=False, options=options)
+        encode = torch.compile(_private_method(self._encode_eager), dynamic=False, options=options)
+        self._step = _CompiledOrEager(step, self.step)
+        self._encode = _CompiledOrEager(encode, self._encode_eager)
 
     def _compiling(self):
         """Inductor reads its config when it compiles, which happens lazily at a call: patch it around every call.
