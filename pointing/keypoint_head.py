@@ -1,7 +1,7 @@
 """The keypoint head: a small fully convolutional pointer that answers like Embodied-R1.
 
 An image encoder (strided convolutions to 1/16) and an instruction encoder (hashed word and
-character-trigram embeddings, attention-pooled) feed a heatmap decoder (upsampling back to 1/4
+character-trigram embeddings, pooled by multi-head attention) feed a heatmap decoder (upsampling back to 1/4
 with skips). The instruction modulates the encoder from 1/4 down and every decoder stage by
 FiLM; modulating early (at 1/4, where colour is still local) makes it learn which object is
 meant several times faster than modulating the deep stages only. The heatmap's soft-argmax is
@@ -105,24 +105,35 @@ def encode_instructions(instructions: list[str], config: KeypointHeadConfig) -> 
 
 
 class InstructionEncoder(nn.Module):
-    """Word vectors from hashed features, pooled by learned attention (it learns which words
-    matter, so filler words of an unseen phrasing weigh little)."""
+    """Word vectors from hashed features, pooled by several heads of learned attention.
+
+    Each head learns which words matter to it, so filler words of an unseen phrasing weigh
+    little; several heads, each starting as a plain mean, keep one kind of word (the task's
+    noun, which tells tasks apart early in training) from drowning another (the colour, which
+    only tells objects apart later): a single softmax head trained on the six tasks put 1 to 9 %
+    of its weight on the colour word and never learnt it.
+    """
+
+    HEADS = 4
 
     def __init__(self, config: KeypointHeadConfig) -> None:
         super().__init__()
         dim = config.text_dim
         self.embedding = nn.Embedding(config.hash_buckets, dim, padding_idx=0)
         self.word = nn.Sequential(nn.Linear(dim, dim), nn.GELU(), nn.Linear(dim, dim))
-        self.score = nn.Linear(dim, 1)
-        self.out = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim), nn.GELU())
+        self.score = nn.Linear(dim, self.HEADS)
+        nn.init.zeros_(self.score.weight)  # every head starts as the mean over words
+        nn.init.zeros_(self.score.bias)
+        self.out = nn.Sequential(nn.LayerNorm(self.HEADS * dim), nn.Linear(self.HEADS * dim, dim), nn.GELU())
 
     def forward(self, ids: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         feats = self.embedding(ids)  # (B, W, F, D)
         counts = (ids > 0).sum(-1, keepdim=True).clamp(min=1)
         words = self.word(feats.sum(2) / counts)  # (B, W, D)
-        scores = self.score(words).squeeze(-1).masked_fill(~mask, float("-inf"))
-        weights = torch.softmax(scores, dim=-1).nan_to_num(0.0)  # an empty instruction weighs nothing
-        return self.out((weights.unsqueeze(-1) * words).sum(1))
+        scores = self.score(words).masked_fill(~mask[..., None], float("-inf"))  # (B, W, H)
+        weights = torch.softmax(scores, dim=1).nan_to_num(0.0)  # an empty instruction weighs nothing
+        pooled = torch.einsum("bwh,bwd->bhd", weights, words).flatten(1)  # (B, H * D)
+        return self.out(pooled)
 
 
 # -- image encoder and heatmap decoder ----------------------------------------------------------

@@ -6,6 +6,17 @@ uniformly random place in the image (plus scale jitter, which stands in for the 
 change between table regions), else jittered a little; then cropped around it, flipped left to
 right (swapping "left" and "right" in the instruction) and colour-jittered. The instruction is
 augmented too (dropped and inserted filler words), so phrasings absent from training still work.
+
+Every sample whose record has a target mask also gets a twin (`twin_prob`): the target, cut out
+along its mask, is copied elsewhere in the image and either the copy or the original is
+recoloured (a hue rotation of a third to two thirds of the circle); the one that keeps its colour
+is the target. Without twins the head learns a shortcut that training scenes allow and new ones
+break: when every training target stands in one half of the table, "the object in that half"
+(which asymmetric lighting tells apart even in flipped images) answers every training question
+and the colour word is ignored. With a twin both objects stand in plausible places and either
+may be the pasted one, so only the colour in the instruction says which is meant. (Mosaics of
+two scenes, tried first, did not teach the colour: the task noun told their halves apart.)
+
 The loss is the cross-entropy of the heatmap's softmax against a Gaussian around the target plus
 the soft-argmax's distance to it.
 """
@@ -60,6 +71,7 @@ class TrainConfig:
     coordinate_weight: float = 0.05  # per pixel of soft-argmax error
     crop: tuple[int, int] | None = (224, 176)  # (width, height) of training crops; None = whole image
     move_prob: float = 0.7  # chance of carrying the target anywhere in the image
+    twin_prob: float = 1.0  # chance of a recoloured twin of the target (needs the record's mask)
     scale_range: tuple[float, float] = (0.85, 1.2)
     flip: bool = True
     colour_jitter: float = 0.15  # brightness and contrast, fraction
@@ -93,6 +105,7 @@ class Example:
     image: np.ndarray  # (H, W, 3) uint8 RGB
     instruction: str
     points: np.ndarray  # (P, 2) float (u, v)
+    mask: np.ndarray | None = None  # (H, W) bool target mask, when the record has one
 
 
 def load_examples(records: Sequence[PointRecord], records_file: str | os.PathLike) -> list[Example]:
@@ -107,7 +120,7 @@ def load_examples(records: Sequence[PointRecord], records_file: str | os.PathLik
                 f"but its record says {record.width}x{record.height}"
             )
         points = np.array([[p.u, p.v] for p in record.points], dtype=np.float64)
-        examples.append(Example(image, record.instruction, points))
+        examples.append(Example(image, record.instruction, points, record.mask))
     if not examples:
         raise RecordError(f"{records_file}: no record with a target point to train on")
     sizes = {e.image.shape[:2] for e in examples}
@@ -172,6 +185,54 @@ def augment(example: Example, rng: random.Random, config: TrainConfig) -> tuple[
         noise = np.random.default_rng(rng.randrange(2**32)).normal(0, 3.0, warped.shape)
         warped = np.clip(warped.astype(np.float32) * gain + bias + noise, 0, 255).astype(np.uint8)
     return warped, points, augment_instruction(example.instruction, rng, config, flipped)
+
+
+def twin(example: Example, rng: random.Random) -> Example | None:
+    """The example with a recoloured twin of its target (see the module's docstring); None without
+    a usable mask or room for the copy."""
+    if example.mask is None or not example.mask.any() or len(example.points) != 1:
+        return None
+    rows, cols = np.nonzero(example.mask)
+    top, bottom, left, right = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    height, width = example.mask.shape
+    box_h, box_w = bottom - top, right - left
+    if box_w * 2 >= width or box_h * 2 >= height:
+        return None
+    for _ in range(20):  # a place for the copy that does not overlap the original
+        new_top, new_left = rng.randrange(height - box_h + 1), rng.randrange(width - box_w + 1)
+        if abs(new_left - left) >= box_w or abs(new_top - top) >= box_h:
+            break
+    else:
+        return None
+    patch_mask = example.mask[top:bottom, left:right]
+    copy_mask = np.zeros_like(example.mask)
+    copy_mask[new_top : new_top + box_h, new_left : new_left + box_w] = patch_mask
+    image = example.image.copy()
+    region = image[new_top : new_top + box_h, new_left : new_left + box_w]
+    region[patch_mask] = example.image[top:bottom, left:right][patch_mask]
+    copy_is_target = rng.random() < 0.5
+    image = _rotate_hue(image, example.mask if copy_is_target else copy_mask, rng.randint(30, 150))
+    point = example.points[0] + (np.array([new_left - left, new_top - top]) if copy_is_target else 0.0)
+    return Example(image, example.instruction, point[None], copy_mask if copy_is_target else example.mask)
+
+
+def _rotate_hue(image: np.ndarray, mask: np.ndarray, shift: int) -> np.ndarray:
+    """`image` with the hue of the masked, coloured pixels rotated by `shift` (OpenCV units, 0..180);
+    white and grey parts (low saturation) stay as they are."""
+    hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
+    coloured = mask & (hsv[..., 1] > 60)
+    hsv[..., 0][coloured] = (hsv[..., 0][coloured].astype(np.int32) + shift) % 180
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+
+
+def training_sample(
+    examples: Sequence[Example], rng: random.Random, config: TrainConfig
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """One augmented sample, with a recoloured twin of its target with probability `twin_prob`."""
+    example = examples[rng.randrange(len(examples))]
+    if rng.random() < config.twin_prob:
+        example = twin(example, rng) or example
+    return augment(example, rng, config)
 
 
 def heatmap_targets(points: list[np.ndarray], shape: tuple[int, int], stride: int, sigma_px: float) -> torch.Tensor:
@@ -245,7 +306,7 @@ def _train(
     stride = model.config.stride
     smoothed = float("nan")
     for step in range(config.steps):
-        batch = [augment(examples[rng.randrange(len(examples))], rng, config) for _ in range(config.batch_size)]
+        batch = [training_sample(examples, rng, config) for _ in range(config.batch_size)]
         images = images_to_tensor([b[0] for b in batch])
         ids, mask = encode_instructions([b[2] for b in batch], model.config)
         logits = model(images, ids, mask)

@@ -4,13 +4,14 @@ finds targets in the half of the table it never saw, also under unseen phrasings
 import json
 import random
 
+import cv2
 import numpy as np
 import pytest
 import torch
 from pointing_scenes import UNSEEN_TEMPLATES, SceneRenderer
 
 from pointing.errors import CheckpointError, PointingError
-from pointing.evaluation import evaluate_pointer, rephraser
+from pointing.evaluation import evaluate_pointer, in_mask, rephraser
 from pointing.formats import FORMATS
 from pointing.keypoint_head import (
     PRESETS,
@@ -21,7 +22,8 @@ from pointing.keypoint_head import (
     load_checkpoint,
     save_checkpoint,
 )
-from pointing.keypoint_training import Example, TrainConfig, augment, train_keypoint_head
+from pointing.keypoint_training import Example, TrainConfig, augment, train_keypoint_head, twin
+from pointing.records import Pixel
 
 
 def test_heatmap_is_translation_equivariant():
@@ -84,6 +86,28 @@ def test_augmentation_carries_the_target_with_the_image_and_swaps_sides_on_flips
         assert r > 200 and g < 60 and b < 60
         sides.add(instruction)
     assert sides == {"press the left button", "press the right button"}
+
+
+def test_a_twin_keeps_the_named_colour_on_the_target_and_recolours_the_other():
+    image = np.full((120, 160, 3), 90, np.uint8)
+    mask = np.zeros((120, 160), bool)
+    mask[30:40, 20:34] = True
+    image[mask] = (230, 30, 30)  # a red block, the target
+    example = Example(image, "press the red block", np.array([[26.5, 34.5]]), mask)
+    rng = random.Random(1)
+    moved = 0
+    for _ in range(30):
+        doubled = twin(example, rng)
+        hsv = cv2.cvtColor(doubled.image, cv2.COLOR_RGB2HSV)
+        target_hue = hsv[..., 0][doubled.mask]
+        assert np.all((target_hue <= 5) | (target_hue >= 175))  # the target is still red
+        assert in_mask(Pixel(*doubled.points[0]), doubled.mask)
+        other = (hsv[..., 1] > 60) & ~doubled.mask
+        assert other.sum() == mask.sum()  # one more block, as large, in another colour
+        assert np.all((hsv[..., 0][other] > 10) & (hsv[..., 0][other] < 170))
+        moved += not np.array_equal(doubled.mask, mask)
+    assert 5 < moved < 25  # the copy is the target about half the time
+    assert twin(Example(image, "press the red block", np.array([[26.5, 34.5]])), rng) is None  # no mask
 
 
 @pytest.fixture(scope="module")
