@@ -23,6 +23,7 @@ the soft-argmax's distance to it.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import random
@@ -272,13 +273,20 @@ def train_keypoint_head(
     """A head fitted to `examples` (starting from `init`'s weights when given, e.g. to train a
     checkpoint further); returns it in eval mode and the final smoothed loss. `snapshot(model,
     step, loss)` is called every `config.checkpoint_every` steps (the model in eval mode)."""
-    previous_threads = torch.get_num_threads()
-    if config.threads:
-        torch.set_num_threads(config.threads)
-    try:
+    with torch_threads(config.threads):
         return _train(examples, config, progress, init, snapshot)
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int):
+    """Run the block with `threads` torch threads (0: leave torch's setting), then restore."""
+    previous = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(threads)
+    try:
+        yield
     finally:
-        torch.set_num_threads(previous_threads)
+        torch.set_num_threads(previous)
 
 
 def _train(
@@ -367,12 +375,13 @@ def train_pointer_from_annotations(
     seconds = time.perf_counter() - started
     pointer = KeypointPointer(model)
     errors, inside = [], []
-    for record in (r for r in records if r.points):
-        image = load_rgb(image_path(record, annotations))
-        (pixel,) = pointer.point(image, record.instruction)
-        errors.append(min(math.dist((pixel.u, pixel.v), (p.u, p.v)) for p in record.points))
-        if record.mask is not None:
-            inside.append(in_mask(pixel, record.mask))
+    with torch_threads(config.threads):
+        for record in (r for r in records if r.points):
+            image = load_rgb(image_path(record, annotations))
+            (pixel,) = pointer.point(image, record.instruction)
+            errors.append(min(math.dist((pixel.u, pixel.v), (p.u, p.v)) for p in record.points))
+            if record.mask is not None:
+                inside.append(in_mask(pixel, record.mask))
     report = TrainReport(
         steps=config.steps,
         seconds=seconds,
