@@ -91,3 +91,13 @@ def test_unknown_task_region_and_variant_are_named():
         make_task("press").sample(0, "left")
     with pytest.raises(ConfigError, match="unknown variant 'odd'"):
         make_task("press").sample(0, "train", "odd")
+
+
+def test_pointing_samples_cover_every_task_and_region_with_the_keypoint_on_the_target():
+    from v2f.sim.tasks.pointing import pointing_samples
+
+    samples = list(pointing_samples(scenes=1, seed=4))
+    assert {(s.task, s.region) for s in samples} == {(t, r) for t in TASK_NAMES for r in ("train", "ood")}
+    for s in samples:
+        assert s.mask[int(round(s.target.v)), int(round(s.target.u))], (s.task, s.region)
+        assert s.slots["colour"] in s.instruction or s.task in ("plug", "insert")
