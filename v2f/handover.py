@@ -82,11 +82,20 @@ class RunResult:
     watchdog_warnings: int = 0
 
     def to_json(self) -> dict:
-        return {"success": self.success, "reason": self.reason, "stage": self.stage, "pixel": self.pixel,
-                "waypoint": self.waypoint, "normal": self.normal, "stage_seconds": self.stage_seconds,
-                "planning_ms": self.planning_ms, "peak_force_n": self.peak_force_n,
-                "force_statistic_n": self.force_statistic_n, "rrd": self.rrd,
-                "watchdog_warnings": self.watchdog_warnings}
+        return {
+            "success": self.success,
+            "reason": self.reason,
+            "stage": self.stage,
+            "pixel": self.pixel,
+            "waypoint": self.waypoint,
+            "normal": self.normal,
+            "stage_seconds": self.stage_seconds,
+            "planning_ms": self.planning_ms,
+            "peak_force_n": self.peak_force_n,
+            "force_statistic_n": self.force_statistic_n,
+            "rrd": self.rrd,
+            "watchdog_warnings": self.watchdog_warnings,
+        }
 
 
 def task_from_instruction(instruction: str) -> str:
@@ -107,7 +116,7 @@ class OraclePointer:
     def __init__(self, instance: TaskInstance, camera) -> None:
         from pointing.deprojection import project_points
 
-        (self.u, self.v), = project_points(instance.keypoint[None], camera.intrinsics, camera.base_from_camera)
+        ((self.u, self.v),) = project_points(instance.keypoint[None], camera.intrinsics, camera.base_from_camera)
 
     def point(self, image: np.ndarray, instruction: str):
         from pointing.records import Pixel
@@ -120,8 +129,12 @@ def scene_objects(robot: SimRobot) -> tuple[SceneObject, ...]:
     import mujoco
 
     model, data = robot.model, robot.data
-    shapes = {int(mujoco.mjtGeom.mjGEOM_BOX): "box", int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder",
-              int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere", int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule"}
+    shapes = {
+        int(mujoco.mjtGeom.mjGEOM_BOX): "box",
+        int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder",
+        int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
+        int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
+    }
     objects = []
     for g in range(model.ngeom):
         kind = int(model.geom_type[g])
@@ -130,17 +143,31 @@ def scene_objects(robot: SimRobot) -> tuple[SceneObject, ...]:
         size = {"box": 3, "cylinder": 2, "sphere": 1, "capsule": 2}[shapes[kind]]
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, data.geom_xmat[g])
-        objects.append(SceneObject(model.geom(g).name or f"geom{g}", shapes[kind],
-                                   tuple(float(s) for s in model.geom_size[g][:size]),
-                                   tuple(float(p) for p in data.geom_xpos[g]), tuple(float(q) for q in quat)))
+        objects.append(
+            SceneObject(
+                model.geom(g).name or f"geom{g}",
+                shapes[kind],
+                tuple(float(s) for s in model.geom_size[g][:size]),
+                tuple(float(p) for p in data.geom_xpos[g]),
+                tuple(float(q) for q in quat),
+            )
+        )
     return tuple(objects)
 
 
 class V2FEpisode:
     """One episode of the full system on the simulated robot."""
 
-    def __init__(self, task: Task, instance: TaskInstance, pointer, policy, config: V2FConfig | None = None,
-                 rrd: str | Path | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        task: Task,
+        instance: TaskInstance,
+        pointer,
+        policy,
+        config: V2FConfig | None = None,
+        rrd: str | Path | None = None,
+        seed: int = 0,
+    ) -> None:
         self.task, self.instance, self.pointer, self.policy = task, instance, pointer, policy
         self.config = config or V2FConfig()
         self.rrd = Path(rrd) if rrd else None
@@ -192,8 +219,9 @@ class V2FEpisode:
         if self._recorder:
             self._recorder.scene(obs)
             self._recorder.pointing((pixel.u, pixel.v), waypoint.position, normal)
-        self._stage(f"pointed at pixel ({pixel.u:.1f}, {pixel.v:.1f}) -> waypoint "
-                    f"{np.round(waypoint.position, 3).tolist()} m")
+        self._stage(
+            f"pointed at pixel ({pixel.u:.1f}, {pixel.v:.1f}) -> waypoint {np.round(waypoint.position, 3).tolist()} m"
+        )
         goal = Pose(waypoint.position + normal * self.config.standoff_m, tool_orientation(normal, 0.0))
         objects = scene_objects(self._robot)
         target = min(objects, key=lambda o: np.linalg.norm(np.array(o.position) - waypoint.position)).name
@@ -226,14 +254,19 @@ class V2FEpisode:
             position_error = np.linalg.norm(obs.tcp_pose.position - self._goal.position)
             angle_error = np.linalg.norm(rotation_error(self._goal.rotation, obs.tcp_pose.rotation))
             speed = np.linalg.norm(obs.tcp_velocity[:3])
-            if position_error < cfg.position_tolerance_m and angle_error < cfg.orientation_tolerance_rad and (
-                    speed < cfg.speed_tolerance_m_s):
+            if (
+                position_error < cfg.position_tolerance_m
+                and angle_error < cfg.orientation_tolerance_rad
+                and (speed < cfg.speed_tolerance_m_s)
+            ):
                 # Re-tare at handover: the policy was trained on signals tared at this moment.
                 self._robot.tare()
                 obs = self._advance()
                 result.stage_seconds["handover"] = time.perf_counter() - began
-                self._stage(f"handover at {np.round(obs.tcp_pose.position, 3).tolist()} m "
-                            f"(error {1000 * position_error:.1f} mm, {np.degrees(angle_error):.1f} deg)")
+                self._stage(
+                    f"handover at {np.round(obs.tcp_pose.position, 3).tolist()} m "
+                    f"(error {1000 * position_error:.1f} mm, {np.degrees(angle_error):.1f} deg)"
+                )
                 return obs
             obs = self._advance()
         return self._fail(result, "timeout: the arm did not settle at the approach pose", began, Stage.HANDOVER)
@@ -261,11 +294,15 @@ class V2FEpisode:
                     return
                 if predicted is not None and np.linalg.norm(predicted[:3] - obs.wrench_tcp[:3]) > cfg.watchdog_error_n:
                     result.watchdog_warnings += 1
-                    self._stage(f"watchdog: predicted {np.round(predicted[:3], 1).tolist()} N vs measured "
-                                f"{np.round(obs.wrench_tcp[:3], 1).tolist()} N", level="WARN")
+                    self._stage(
+                        f"watchdog: predicted {np.round(predicted[:3], 1).tolist()} N vs measured "
+                        f"{np.round(obs.wrench_tcp[:3], 1).tolist()} N",
+                        level="WARN",
+                    )
                     if cfg.watchdog_stops:
-                        self._fail(result, "force watchdog: prediction and measurement disagree", began,
-                                   Stage.INTERACTION)
+                        self._fail(
+                            result, "force watchdog: prediction and measurement disagree", began, Stage.INTERACTION
+                        )
                         return
                 if self._monitor.success():
                     result.success, result.stage, result.reason = True, Stage.DONE.value, "task completed"

@@ -25,8 +25,11 @@ def to_policy_observation(obs: Observation):
     from contact_policy.policy import PolicyObservation
 
     return PolicyObservation(
-        rgb_fixed=obs.rgb_fixed, rgb_wrist=obs.rgb_wrist, tcp_pose=obs.tcp_pose.as_vector(),
-        gripper=obs.gripper, wrench=obs.wrench_tcp,
+        rgb_fixed=obs.rgb_fixed,
+        rgb_wrist=obs.rgb_wrist,
+        tcp_pose=obs.tcp_pose.as_vector(),
+        gripper=obs.gripper,
+        wrench=obs.wrench_tcp,
     )
 
 
@@ -85,8 +88,13 @@ class PolicyEvalReport:
         return float(np.mean(self.force_costs)) if self.force_costs else 0.0
 
     def to_json(self) -> dict:
-        return {"task": self.task, "success_rate": self.success_rate, "force_cost_n": self.force_cost_n,
-                "trials": self.trials, "episodes": self.episodes}
+        return {
+            "task": self.task,
+            "success_rate": self.success_rate,
+            "force_cost_n": self.force_cost_n,
+            "trials": self.trials,
+            "episodes": self.episodes,
+        }
 
 
 def evaluate_policy(
@@ -108,16 +116,22 @@ def evaluate_policy(
     for k in range(trials):
         instance = task.sample(seed + k, region, variant)
         controller = PolicyAfterHandover(instance, np.random.default_rng([seed + k, 11]), policy, grip)
-        episode: EpisodeRecord = run_episode(task, instance, controller, SimConfig(), record=False,
-                                             stop_on_success=True)
+        episode: EpisodeRecord = run_episode(
+            task, instance, controller, SimConfig(), record=False, stop_on_success=True
+        )
         expert = run_episode(task, instance, make_expert(instance, seed + k), SimConfig(render=False), record=False)
         cost = abs(episode.force_statistic - expert.force_statistic)
         report.trials += 1
         report.successes += int(episode.success)
         report.force_costs.append(cost)
-        trial = {"seed": seed + k, "success": episode.success, "force_statistic_n": episode.force_statistic,
-                 "expert_force_statistic_n": expert.force_statistic, "force_cost_n": cost,
-                 "summary": episode.summary}
+        trial = {
+            "seed": seed + k,
+            "success": episode.success,
+            "force_statistic_n": episode.force_statistic,
+            "expert_force_statistic_n": expert.force_statistic,
+            "force_cost_n": cost,
+            "summary": episode.summary,
+        }
         report.episodes.append(trial)
         on_trial(trial)
     return report

@@ -17,9 +17,19 @@ from v2f.robot import Observation
 
 FORCE_AXES = ("fx", "fy", "fz")
 ENTITIES = (
-    "camera/fixed/image", "camera/fixed/pointed", "camera/wrist/image", "camera/fixed/depth",
-    "world/fixed_camera", "world/point_cloud", "world/waypoint", "world/waypoint_normal",
-    "world/planned_path", "world/executed_path", "force/measured", "force/predicted", "stages",
+    "camera/fixed/image",
+    "camera/fixed/pointed",
+    "camera/wrist/image",
+    "camera/fixed/depth",
+    "world/fixed_camera",
+    "world/point_cloud",
+    "world/waypoint",
+    "world/waypoint_normal",
+    "world/planned_path",
+    "world/executed_path",
+    "force/measured",
+    "force/predicted",
+    "stages",
 )
 
 
@@ -65,8 +75,11 @@ class EpisodeRecorder:
         """The first fixed-camera frame in 3D: pinhole, depth and its point cloud."""
         camera = obs.fixed_camera
         pose = camera.base_from_camera
-        self.stream.log("world/fixed_camera", rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]),
-                        rr.Pinhole(image_from_camera=camera.intrinsics, width=camera.width, height=camera.height))
+        self.stream.log(
+            "world/fixed_camera",
+            rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]),
+            rr.Pinhole(image_from_camera=camera.intrinsics, width=camera.width, height=camera.height),
+        )
         self.stream.log("camera/fixed/depth", rr.DepthImage(obs.depth_fixed, meter=1.0))
         depth = obs.depth_fixed
         v, u = np.nonzero(depth > 0)

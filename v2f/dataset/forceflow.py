@@ -24,6 +24,7 @@ import zarr
 
 from v2f.dataset.store import DatasetError, DemoWriter
 from v2f.geometry import quat_from_matrix, rotation_error
+from v2f.sim.published_kinematics import rpy_matrix as _rpy_matrix
 
 REQUIRED = (
     "data/rgb_arm",
@@ -36,17 +37,6 @@ REQUIRED = (
     "meta/episode_ends",
 )
 XARM_GRIPPER_OPEN = 850.0
-
-
-def _rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 def _array_meta(src: Path, key: str) -> dict:

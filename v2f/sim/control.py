@@ -99,8 +99,8 @@ class ArmController:
         qd = data.qvel[self.dofs]
         bias = data.qfrc_bias[self.dofs]
         if self.mode == "joint":
-            kp, kd = np.array(self.joint_gains.stiffness), np.array(self.joint_gains.damping)
-            tau = kp * (self.joint_target - q) - kd * qd + bias
+            gains = self.joint_gains
+            tau = np.multiply(gains.stiffness, self.joint_target - q) - np.multiply(gains.damping, qd) + bias
         else:
             tau = self._impedance(data, q, qd) + bias
         tau += self._limit_barrier(q)

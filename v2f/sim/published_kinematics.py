@@ -37,7 +37,8 @@ UPPER = np.array([j.upper for j in XARM6_JOINTS])
 EFFORT = np.array([j.effort for j in XARM6_JOINTS])
 
 
-def _rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll): URDF's fixed-axis rpy, also the xArm SDK's."""
     cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
@@ -50,7 +51,7 @@ def flange_transform(joints: np.ndarray) -> np.ndarray:
     transform = np.eye(4)
     for joint, angle in zip(XARM6_JOINTS, np.asarray(joints, dtype=float), strict=True):
         origin = np.eye(4)
-        origin[:3, :3] = _rpy_matrix(*joint.rpy)
+        origin[:3, :3] = rpy_matrix(*joint.rpy)
         origin[:3, 3] = joint.xyz
         c, s = np.cos(angle), np.sin(angle)
         about_z = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])

@@ -15,7 +15,7 @@ from v2f.geometry import Pose, quat_from_matrix
 from v2f.robot import Observation
 from v2f.sim.model import SceneObject
 from v2f.sim.tasks.base import COLOURS, REGIONS, Monitor, Task, TaskInstance, pick_colours, place_apart
-from v2f.sim.tasks.expert import STIFFNESS_N_PER_M, Command, Expert, Script, hold, move, normal_force, tool_orientation
+from v2f.sim.tasks.expert import STIFFNESS_N_PER_M, Command, Expert, Script, hold, move, normal_force
 
 PAD_HALF = (0.025, 0.012)  # eraser face half-sizes (tcp x, y)
 CLEAN_FORCE_N = 3.0  # least normal force on the surface that wipes a mark
@@ -387,6 +387,3 @@ class CleanVaseExpert(CleanExpert):
             points = centre + axial * axis + radius * normals
             strokes.append((points, normals, np.tile(axis, (n, 1))))
         return strokes
-
-
-__all__ = ["CleanVaseExpert", "CleanVaseTask", "CleanWhiteboardExpert", "CleanWhiteboardTask", "tool_orientation"]

@@ -24,7 +24,6 @@ from v2f.sim.tasks.expert import (
     Script,
     hold,
     normal_force,
-    tool_orientation,
 )
 
 GRIPPER_TCP_Z = 0.095  # between the finger tips, in the tool frame
@@ -315,7 +314,3 @@ class InsertTask(InsertionTask):
         "put the usb connector in the {colour} port",
         "insert the usb into the {colour} socket",
     )
-
-
-__all__ = ["InsertExpert", "InsertTask", "InsertionExpert", "PlugTask", "tool_orientation"]
-InsertExpert = InsertionExpert
