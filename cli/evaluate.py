@@ -1,4 +1,5 @@
-"""`v2f eval policy`: a trained contact policy in closed loop in simulation."""
+"""`v2f eval`: the whole system (or a policy alone) over seeded episodes; `v2f eval policy`: a
+contact policy from the expert's handover pose."""
 
 from __future__ import annotations
 
@@ -29,19 +30,96 @@ def _eval_policy(args: argparse.Namespace) -> int:
 
     report = evaluate_policy(
         lambda: ForceFlowPolicy.from_checkpoint(args.checkpoint, device=args.device),
-        args.task, args.trials, seed=args.seed, region=args.region, variant=args.variant, on_trial=tick,
+        args.task,
+        args.trials,
+        seed=args.seed,
+        region=args.region,
+        variant=args.variant,
+        on_trial=tick,
     )
     bar.close()
     figures = report.to_json()
     if args.json:
         print_json(figures)
-    print(f"{args.task}: success {100 * report.success_rate:.0f} % over {report.trials} trials, force cost "
-          f"{report.force_cost_n:.2f} N", file=sys.stderr)
+    print(
+        f"{args.task}: success {100 * report.success_rate:.0f} % over {report.trials} trials, force cost "
+        f"{report.force_cost_n:.2f} N",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _eval_system(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from v2f.errors import ConfigError
+    from v2f.system_eval import EvalRequest, evaluate_system, markdown_table, resolve_policy_dir
+
+    if args.task is None:
+        raise ConfigError("v2f eval needs --task (or a subcommand: `v2f eval policy`, `v2f eval pointer`)")
+    request = EvalRequest(
+        task=args.task,
+        trials=args.trials,
+        region=args.region,
+        seed=args.seed,
+        use_v2f=not args.no_v2f,
+        policy=args.policy,
+        pointer=args.pointer,
+        device=args.device,
+        seconds=args.seconds,
+    )
+    resolve_policy_dir(args.task, args.policy, "interaction" if request.use_v2f else "full")  # fail before the bar
+    bar = tqdm(
+        total=args.trials, desc=f"eval {args.task} ({request.arm}, {args.region})", unit="trial", file=sys.stderr
+    )
+    wins = 0
+
+    def tick(trial: dict) -> None:
+        nonlocal wins
+        wins += int(trial["success"])
+        bar.update(1)
+        bar.set_postfix(success=f"{wins}/{bar.n}")
+
+    report = evaluate_system(request, workers=args.workers, on_trial=tick)
+    bar.close()
+    figures = report.to_json()
+    out = Path(args.out or f"runs/eval/{args.task}_{args.region}_{request.arm}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    temporary = out.with_name(f".{out.name}.tmp")
+    temporary.write_text(json.dumps(figures, indent=1))
+    temporary.replace(out)
+    out.with_suffix(".md").write_text(markdown_table([figures]))
+    if args.json:
+        print_json(figures)
+    print(markdown_table([figures]), file=sys.stderr)
+    print(f"wrote {out} and {out.with_suffix('.md')}", file=sys.stderr)
     return 0
 
 
 def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:
     from v2f.sim.tasks import REGION_NAMES, TASK_NAMES, VARIANT_NAMES
+
+    system = groups.own_command("eval")
+    system.description = (
+        "Without a subcommand: seeded episodes of ForceFlow + V2F (pointing, planning, handover, policy) or, with "
+        "--no-v2f, of a full-mode policy alone from the home pose; writes JSON and a markdown table."
+    )
+    system.add_argument("--task", choices=TASK_NAMES)
+    system.add_argument("--trials", type=int, default=20)
+    system.add_argument("--region", default="ood", choices=REGION_NAMES)
+    system.add_argument("--seed", type=int, default=20_000, help="scene seed of the first trial (then +1, ...)")
+    system.add_argument("--no-v2f", action="store_true", help="the policy alone from the home pose (--mode full)")
+    system.add_argument("--policy", default=None, help="checkpoint folder; default: models/policies/TASK[_full]")
+    system.add_argument("--pointer", default=None, help="keypoint-head folder or 'oracle'; default: the shipped head")
+    system.add_argument("--seconds", type=float, default=None, help="interaction time limit (default: the task's)")
+    system.add_argument("--workers", type=int, default=1, help="parallel worker processes, one torch thread each")
+    system.add_argument("--out", default=None, help="JSON path (default runs/eval/TASK_REGION_ARM.json; .md beside)")
+    system.add_argument("--device", default="cpu")
+    system.add_argument("--json", action="store_true")
+    system.set_defaults(handler=_eval_system)
 
     policy = groups["eval"].add_parser("policy", help="a trained contact policy, closed loop from the handover pose")
     policy.add_argument("--checkpoint", required=True, help="directory written by `v2f train policy`")

@@ -32,12 +32,18 @@ class CommandGroups:
     def __init__(self, commands: argparse._SubParsersAction) -> None:
         self._commands = commands
         self._groups: dict[str, argparse._SubParsersAction] = {}
+        self._parsers: dict[str, argparse.ArgumentParser] = {}
 
     def __getitem__(self, name: str) -> argparse._SubParsersAction:
         if name not in self._groups:
-            group = self._commands.add_parser(name, help=GROUPS[name])
+            self._parsers[name] = group = self._commands.add_parser(name, help=GROUPS[name])
             self._groups[name] = group.add_subparsers(dest=f"{name}_command", required=True)
         return self._groups[name]
+
+    def own_command(self, name: str) -> argparse.ArgumentParser:
+        """The group's own parser, for a group that also runs by itself (`v2f eval --task ...`)."""
+        self[name].required = False
+        return self._parsers[name]
 
 
 def build_parser() -> argparse.ArgumentParser:

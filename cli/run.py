@@ -12,20 +12,6 @@ from cli.output import print_json
 if TYPE_CHECKING:
     from cli.main import CommandGroups
 
-MODELS = Path(__file__).resolve().parent.parent / "models"
-
-
-def _default_policy(task: str) -> Path:
-    path = MODELS / "policies" / task
-    if not (path / "checkpoint.pt").exists():
-        from v2f.errors import ConfigError
-
-        raise ConfigError(
-            f"no default contact policy for task {task!r} in {path}: train one with `v2f train policy --dataset "
-            f"DEMOS --preset sim --out {path}` or pass --policy DIR"
-        )
-    return path
-
 
 def _run(args: argparse.Namespace) -> int:
     from contact_policy.errors import ContactPolicyError
@@ -34,13 +20,16 @@ def _run(args: argparse.Namespace) -> int:
     from pointing.pointer import load_pointer
     from v2f.handover import V2FConfig, V2FEpisode, task_from_instruction
     from v2f.sim.tasks import make_task
+    from v2f.system_eval import resolve_policy_dir
 
     task_name = args.task or task_from_instruction(args.instruction)
     task = make_task(task_name)
     instance = task.sample(args.seed, args.region)
     try:
         pointer = None if args.pointer == "oracle" else load_pointer(args.pointer_backend, args.pointer, url=args.url)
-        policy = ForceFlowPolicy.from_checkpoint(args.policy or _default_policy(task_name), device=args.device)
+        policy = ForceFlowPolicy.from_checkpoint(
+            resolve_policy_dir(task_name, args.policy, "interaction"), device=args.device
+        )
     except (PointingError, ContactPolicyError) as error:
         print(f"v2f: error: {error}", file=sys.stderr)
         return 2

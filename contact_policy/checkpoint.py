@@ -61,6 +61,24 @@ def save_checkpoint(directory: str | os.PathLike, checkpoint: Checkpoint) -> Pat
     return final
 
 
+def export_checkpoint(
+    source: str | os.PathLike, out: str | os.PathLike, dtype: torch.dtype = torch.float16
+) -> Checkpoint:
+    """An inference-only copy of a training checkpoint: EMA weights only, floating-point parameters in `dtype`.
+
+    The optimiser state and raw weights are what make a training checkpoint large (about 4x the
+    EMA weights); half precision halves the rest. Loading casts the weights back to the model's
+    float32, so only storage precision changes (about 1e-3 relative for float16).
+    """
+    checkpoint = load_checkpoint(source)
+    checkpoint.weights = {
+        name: tensor.to(dtype) if tensor.is_floating_point() else tensor for name, tensor in checkpoint.weights.items()
+    }
+    checkpoint.train_state = None
+    save_checkpoint(out, checkpoint)
+    return checkpoint
+
+
 def load_checkpoint(
     directory: str | os.PathLike, expected: ForceFlowConfig | None = None, map_location: str | torch.device = "cpu"
 ) -> Checkpoint:

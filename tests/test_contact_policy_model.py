@@ -17,7 +17,7 @@ from contact_policy_stores import (  # noqa: F401  (one_thread is a fixture)
 )
 
 from contact_policy.bench import randomize_zero_init, unit_normalizer
-from contact_policy.checkpoint import Checkpoint, load_checkpoint, load_model, save_checkpoint
+from contact_policy.checkpoint import Checkpoint, export_checkpoint, load_checkpoint, load_model, save_checkpoint
 from contact_policy.config import VARIANTS, preset
 from contact_policy.dataset import DemoWindows
 from contact_policy.errors import CheckpointError, ObservationError
@@ -190,6 +190,32 @@ def test_checkpoint_round_trip_gives_identical_chunks(tmp_path):
         chunks.append(policy.predict_chunk(observations[-1]))
     for chunk in chunks[1:]:
         assert np.array_equal(chunk.actions, chunks[0].actions) and np.array_equal(chunk.forces, chunks[0].forces)
+
+
+def test_export_drops_training_state_and_keeps_the_chunks(tmp_path):
+    config = tiny_config()
+    torch.manual_seed(0)
+    model = ForceFlow(config).eval()
+    randomize_zero_init(model, seed=0, std=0.2)
+    train_state = {"optimizer": {"m": torch.ones(1000)}}
+    save_checkpoint(
+        tmp_path / "run", Checkpoint(config, unit_normalizer(), model.state_dict(), 9, "tiny", train_state=train_state)
+    )
+    export_checkpoint(tmp_path / "run", tmp_path / "export")
+    exported = load_checkpoint(tmp_path / "export")
+    assert exported.train_state is None and exported.step == 9 and exported.config == config
+    assert all(t.dtype == torch.float16 for t in exported.weights.values() if t.is_floating_point())
+    assert (tmp_path / "export/checkpoint.pt").stat().st_size < 0.6 * (tmp_path / "run/checkpoint.pt").stat().st_size
+    rng = np.random.default_rng(1)
+    observations = [observation(rng) for _ in range(3)]
+    chunks = []
+    for directory in ("run", "export"):
+        policy = ForceFlowPolicy.from_checkpoint(tmp_path / directory, fast=False, seed=0)
+        for obs in observations:
+            chunk = policy.predict_chunk(obs)
+        chunks.append(chunk)
+    difference = np.abs(chunks[0].actions - chunks[1].actions).max()
+    assert 0 < difference < 0.05
 
 
 def test_checkpoint_from_another_config_names_the_fields(tmp_path):

@@ -1,0 +1,88 @@
+"""`v2f eval`: both arms run seeded trials, workers do not change the figures, wrong policies are refused."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from contact_policy_stores import one_thread, tiny_config  # noqa: F401  (one_thread is a fixture)
+
+from cli.main import main
+from contact_policy.checkpoint import Checkpoint, save_checkpoint
+from contact_policy.model import ForceFlow
+from contact_policy.normalizer import MinMax, Normalizer
+from v2f.errors import ConfigError
+from v2f.system_eval import EvalRequest, evaluate_system, markdown_table
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _policy(directory, mode):
+    """An untrained tiny policy whose actions stay within a millimetre: the plumbing, not the skill."""
+    config = tiny_config(mode=mode)
+    torch.manual_seed(0)
+    model = ForceFlow(config)
+    quat = np.array([0.0, 1.0, 0.0, 0.0]) if mode == "full" else np.array([1.0, 0.0, 0.0, 0.0])
+    normalizer = Normalizer(
+        MinMax(-np.ones(7), np.ones(7)),
+        MinMax(-1e-3 * np.ones(7), 1e-3 * np.ones(7)),
+        MinMax(-20 * np.ones(6), 20 * np.ones(6)),
+        quat,
+    )
+    save_checkpoint(directory, Checkpoint(config, normalizer, model.state_dict(), step=0, preset="tiny"))
+    return directory
+
+
+@pytest.fixture(scope="module")
+def policies(tmp_path_factory):
+    root = tmp_path_factory.mktemp("policies")
+    return {mode: str(_policy(root / mode, mode)) for mode in ("interaction", "full")}
+
+
+def test_both_arms_run_and_workers_do_not_change_the_figures(policies):
+    v2f = EvalRequest(
+        "press",
+        trials=2,
+        region="ood",
+        seed=5,
+        policy=policies["interaction"],
+        pointer="oracle",
+        seconds=1.0,
+        fast=False,
+    )
+    one = evaluate_system(v2f, workers=1).to_json()
+    two = evaluate_system(v2f, workers=2).to_json()
+    assert one["trials"] == 2 and [e["seed"] for e in one["episodes"]] == [5, 6]
+    for a, b in zip(one["episodes"], two["episodes"], strict=True):  # equal up to float rounding across processes
+        assert a == pytest.approx(b)
+    for episode in one["episodes"]:
+        assert not episode["success"] and episode["reason"].startswith("timeout")  # 1 s cannot press a pump
+        assert episode["expert_force_statistic_n"] > 5  # the expert on the same scene did press it
+        assert episode["force_cost_n"] == pytest.approx(
+            abs(episode["force_statistic_n"] - episode["expert_force_statistic_n"])
+        )
+    alone = evaluate_system(
+        EvalRequest(
+            "press", trials=1, region="ood", seed=5, use_v2f=False, policy=policies["full"], seconds=1.0, fast=False
+        )
+    ).to_json()
+    assert alone["arm"] == "policy_alone" and alone["trials"] == 1 and alone["success_rate"] == 0.0
+    table = markdown_table([one, alone])
+    assert "| press | ood | forceflow+v2f | 0 % |" in table and "| press | ood | policy_alone | 0 % |" in table
+
+
+def test_an_arm_refuses_a_policy_of_the_other_mode(policies):
+    with pytest.raises(ConfigError, match="--mode full"):
+        evaluate_system(EvalRequest("press", trials=1, use_v2f=False, policy=policies["interaction"]))
+
+
+def test_cli_writes_json_and_markdown_and_names_a_missing_policy(policies, tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    argv = ["eval", "--task", "press", "--trials", "1", "--region", "train", "--pointer", "oracle"]
+    assert main([*argv, "--policy", str(tmp_path / "nowhere")]) == 2
+    assert "no contact policy for task 'press'" in capsys.readouterr().err
+    assert main([*argv, "--policy", policies["interaction"], "--out", str(out), "--json", "--seconds", "0.5"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads(out.read_text())
+    assert {"success_rate", "force_cost_n", "trials"} <= set(printed) and printed["trials"] == 1
+    assert out.with_suffix(".md").read_text().startswith("| task | region | arm |")

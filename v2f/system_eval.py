@@ -1,0 +1,234 @@
+"""`v2f eval`: seeded episodes of the whole system, or of a policy alone, and the paper's figures.
+
+Two arms, as the paper's spatial-OOD table compares them:
+
+- **ForceFlow + V2F** (the default): the pointer finds the keypoint, the planner brings the tool to
+  the approach pose, the positional handover starts the interaction-mode policy there.
+- **Policy alone** (`--no-v2f`): a `full`-mode policy (trained on whole episodes in the base
+  frame) runs closed loop from the home pose, with no pointing and no planner.
+
+Each trial's force statistic is compared with the scripted expert's on the same scene (the
+force-fidelity cost). Trials run in worker processes when asked; every worker gets its own
+simulator and models and one torch thread, and the trial list is fixed by the seeds, so the
+figures do not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from v2f.errors import ConfigError
+from v2f.robot import Observation
+from v2f.sim.episode import run_episode
+from v2f.sim.robot import SimConfig
+from v2f.sim.tasks import make_expert, make_task
+from v2f.sim.tasks.expert import Expert, Script
+
+MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
+def default_policy_dir(task: str, mode: str = "interaction") -> Path:
+    """Where the shipped policy of `task` lives: `models/policies/TASK` (`_full` for the policy-alone arm)."""
+    return MODELS / "policies" / (task if mode == "interaction" else f"{task}_full")
+
+
+def resolve_policy_dir(task: str, policy: str | Path | None, mode: str) -> Path:
+    path = Path(policy) if policy else default_policy_dir(task, mode)
+    if not (path / "checkpoint.pt").exists():
+        hint = "" if mode == "interaction" else " --mode full"
+        raise ConfigError(
+            f"no contact policy for task {task!r} in {path}: train one with `v2f train policy --dataset DEMOS "
+            f"--preset sim{hint} --out {path}` or pass --policy DIR"
+        )
+    return path
+
+
+class PolicyFromHome(Expert):
+    """A `full`-mode policy from the very first step, in the base frame: the paper's policy-alone arm."""
+
+    def __init__(self, instance, rng, policy) -> None:
+        super().__init__(instance, rng)
+        self.policy = policy
+        self.handover_step = 0
+
+    def script(self, obs: Observation) -> Script:
+        from v2f.policy_eval import command_from_action, to_policy_observation
+
+        self.policy.reset()
+        execute = self.policy.config.action_execute
+        while True:
+            chunk = self.policy.predict_chunk(to_policy_observation(obs))
+            for k in range(execute):
+                if k:
+                    self.policy.observe(to_policy_observation(obs))
+                obs = yield command_from_action(obs, chunk.actions[k])
+
+
+@dataclass(frozen=True)
+class EvalRequest:
+    task: str
+    trials: int
+    region: str = "ood"
+    seed: int = 20_000
+    use_v2f: bool = True
+    policy: str | None = None  # checkpoint folder; default: the shipped one for the arm
+    pointer: str | None = None  # keypoint-head folder, or "oracle"; default: the shipped head
+    device: str = "cpu"
+    seconds: float | None = None  # interaction time limit; default: the task's episode time
+    fast: bool = True  # the compiled sampler (False: eager, no compile time; for tests)
+
+    @property
+    def arm(self) -> str:
+        return "forceflow+v2f" if self.use_v2f else "policy_alone"
+
+
+@dataclass
+class SystemEvalReport:
+    request: EvalRequest
+    episodes: list[dict] = field(default_factory=list)
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean([e["success"] for e in self.episodes])) if self.episodes else 0.0
+
+    @property
+    def force_cost_n(self) -> float:
+        return float(np.mean([e["force_cost_n"] for e in self.episodes])) if self.episodes else 0.0
+
+    def to_json(self) -> dict:
+        r = self.request
+        reasons: dict[str, int] = {}
+        for episode in self.episodes:
+            reasons[episode["reason"]] = reasons.get(episode["reason"], 0) + 1
+        return {
+            "task": r.task,
+            "region": r.region,
+            "arm": r.arm,
+            "success_rate": self.success_rate,
+            "force_cost_n": self.force_cost_n,
+            "trials": len(self.episodes),
+            "seed": r.seed,
+            "reasons": reasons,
+            "episodes": self.episodes,
+        }
+
+
+def markdown_table(reports: list[dict]) -> str:
+    """One row per report (`to_json()` objects): task, region, arm, success rate, force cost."""
+    lines = ["| task | region | arm | success | force cost (N) | trials |", "|---|---|---|---|---|---|"]
+    for r in reports:
+        lines.append(
+            f"| {r['task']} | {r['region']} | {r['arm']} | {100 * r['success_rate']:.0f} % "
+            f"| {r['force_cost_n']:.2f} | {r['trials']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+_WORKER: dict = {}
+
+
+def _load(request: EvalRequest) -> None:
+    """Models for this process, loaded once per worker."""
+    import torch
+
+    from contact_policy.policy import ForceFlowPolicy
+
+    if _WORKER.get("request") == request:
+        return
+    mode = "interaction" if request.use_v2f else "full"
+    policy = ForceFlowPolicy.from_checkpoint(
+        resolve_policy_dir(request.task, request.policy, mode), request.device, fast=request.fast
+    )
+    if policy.config.mode != mode:
+        raise ConfigError(
+            f"the {request.arm} arm needs a policy trained with --mode {mode}; this one was trained in "
+            f"{policy.config.mode!r} mode"
+        )
+    pointer = None
+    if request.use_v2f and request.pointer != "oracle":
+        from pointing.pointer import load_pointer
+
+        pointer = load_pointer("keypoint", request.pointer)
+    _WORKER.update(request=request, policy=policy, pointer=pointer, threads=torch.get_num_threads())
+
+
+def run_trial(request: EvalRequest, seed: int) -> dict:
+    """One seeded episode of the requested arm and the expert on the same scene."""
+    from v2f.handover import V2FConfig, V2FEpisode
+
+    _load(request)
+    task = make_task(request.task)
+    instance = task.sample(seed, request.region)
+    policy = _WORKER["policy"]
+    if request.use_v2f:
+        config = V2FConfig(interaction_timeout_s=request.seconds)
+        result = V2FEpisode(task, instance, _WORKER["pointer"], policy, config, seed=seed).run()
+        success, reason, statistic = result.success, result.reason, result.force_statistic_n
+    else:
+        controller = PolicyFromHome(instance, np.random.default_rng([seed, 11]), policy)
+        episode = run_episode(
+            task, instance, controller, SimConfig(), request.seconds, record=False, stop_on_success=True
+        )
+        success, statistic = episode.success, episode.force_statistic
+        reason = "task completed" if success else "timeout: the task was not completed in time"
+    expert = run_episode(task, instance, make_expert(instance, seed), SimConfig(render=False), record=False)
+    return {
+        "seed": seed,
+        "success": bool(success),
+        "reason": reason,
+        "force_statistic_n": float(statistic),
+        "expert_force_statistic_n": float(expert.force_statistic),
+        "force_cost_n": abs(float(statistic) - float(expert.force_statistic)),
+    }
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _trial_in_worker(job: tuple[EvalRequest, int]) -> dict:
+    return run_trial(*job)
+
+
+def _trials(request: EvalRequest, workers: int) -> Iterator[dict]:
+    seeds = [request.seed + k for k in range(request.trials)]
+    if workers <= 1:
+        for seed in seeds:
+            yield run_trial(request, seed)
+        return
+    _load(request)  # fail here, with the clear error, before any worker starts
+    context = multiprocessing.get_context("spawn")  # no forked GL contexts or torch thread pools
+    with context.Pool(workers, initializer=_worker_init) as pool:
+        yield from pool.imap(_trial_in_worker, [(request, seed) for seed in seeds])
+
+
+def evaluate_system(
+    request: EvalRequest, workers: int = 1, on_trial: Callable[[dict], None] = lambda _: None
+) -> SystemEvalReport:
+    """Run the request's seeded trials (in `workers` processes) and collect them in seed order."""
+    if request.trials < 1:
+        raise ConfigError(f"--trials must be >= 1, got {request.trials}")
+    report = SystemEvalReport(request)
+    for trial in _trials(request, workers):
+        report.episodes.append(trial)
+        on_trial(trial)
+    return report
+
+
+__all__ = [
+    "EvalRequest",
+    "PolicyFromHome",
+    "SystemEvalReport",
+    "default_policy_dir",
+    "evaluate_system",
+    "markdown_table",
+    "resolve_policy_dir",
+    "run_trial",
+]
