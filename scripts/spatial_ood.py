@@ -1,0 +1,81 @@
+"""The paper's spatial-OOD table: each task's policy alone from the home pose versus ForceFlow + V2F,
+both in the `ood` region of the table (targets where no demonstration put them).
+
+    python scripts/spatial_ood.py [--tasks press plug clean_whiteboard] [--trials 20] [--workers 2] \
+        [--out runs/eval/spatial_ood] [--json]
+
+Each arm uses the shipped policy of its task (models/policies/TASK for V2F, models/policies/TASK_full
+for the policy alone) unless it is missing, in which case the row says so instead of a figure.
+Writes OUT.json (every report) and OUT.md (the table), and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+# The paper's real-robot figures (DESIGN.md): every policy alone 0 %, ForceFlow + V2F 40 / 10 / 50 %.
+PAPER_REAL_ROBOT = {"press": (0.0, 0.40), "plug": (0.0, 0.10), "clean_whiteboard": (0.0, 0.50)}
+
+
+def _rate(report: dict | None) -> str:
+    return "no policy" if report is None else f"{100 * report['success_rate']:.0f} % ({report['trials']})"
+
+
+def main() -> int:
+    from v2f.errors import ConfigError
+    from v2f.system_eval import EvalRequest, evaluate_system
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="+", default=["press", "plug", "clean_whiteboard"])
+    parser.add_argument("--trials", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=20_000)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--pointer", default=None, help="keypoint-head folder or 'oracle'; default: the shipped head")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "eval" / "spatial_ood")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+
+    reports, rows = (
+        [],
+        [
+            "| task | policy alone | ForceFlow + V2F | force cost (V2F, N) | paper, real robot: alone / V2F |",
+            "|---|---|---|---|---|",
+        ],
+    )
+    for task in args.tasks:
+        cells = {}
+        for use_v2f in (False, True):
+            request = EvalRequest(task, args.trials, "ood", args.seed, use_v2f, pointer=args.pointer)
+            try:
+                report = evaluate_system(request, workers=args.workers).to_json()
+            except ConfigError as error:
+                print(f"{task} {request.arm}: not run ({error})", file=sys.stderr)
+                cells[use_v2f] = None
+                continue
+            reports.append(report)
+            cells[use_v2f] = report
+            print(f"{task} {request.arm}: {100 * report['success_rate']:.0f} % of {report['trials']}", file=sys.stderr)
+        alone, v2f = cells[False], cells[True]
+        paper = PAPER_REAL_ROBOT.get(task)
+        rows.append(
+            f"| {task} | {_rate(alone)} | {_rate(v2f)} | {'' if v2f is None else round(v2f['force_cost_n'], 2)} "
+            f"| {'' if paper is None else f'{100 * paper[0]:.0f} % / {100 * paper[1]:.0f} %'} |"
+        )
+    table = "\n".join(rows) + "\n"
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps({"reports": reports}, indent=1))
+    args.out.with_suffix(".md").write_text(table)
+    print(table, file=sys.stderr)
+    if args.json:
+        print(json.dumps({"reports": [{k: v for k, v in r.items() if k != "episodes"} for r in reports]}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
