@@ -13,13 +13,11 @@ if TYPE_CHECKING:
     from cli.main import CommandGroups
 
 
-def _eval_policy(args: argparse.Namespace) -> int:
+def _trial_bar(trials: int, description: str):
+    """A progress bar over trials and the callback that advances it, showing successes so far."""
     from tqdm import tqdm
 
-    from contact_policy.policy import ForceFlowPolicy
-    from v2f.policy_eval import evaluate_policy
-
-    bar = tqdm(total=args.trials, desc=f"eval {args.task}", unit="trial", file=sys.stderr)
+    bar = tqdm(total=trials, desc=description, unit="trial", file=sys.stderr)
     wins = 0
 
     def tick(trial: dict) -> None:
@@ -27,6 +25,16 @@ def _eval_policy(args: argparse.Namespace) -> int:
         wins += int(trial["success"])
         bar.update(1)
         bar.set_postfix(success=f"{wins}/{bar.n}")
+
+    return bar, tick
+
+
+def _eval_policy(args: argparse.Namespace) -> int:
+
+    from contact_policy.policy import ForceFlowPolicy
+    from v2f.policy_eval import evaluate_policy
+
+    bar, tick = _trial_bar(args.trials, f"eval {args.task}")
 
     report = evaluate_policy(
         lambda: ForceFlowPolicy.from_checkpoint(args.checkpoint, device=args.device),
@@ -53,8 +61,6 @@ def _eval_system(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from tqdm import tqdm
-
     from v2f.errors import ConfigError
     from v2f.system_eval import EvalRequest, evaluate_system, markdown_table, resolve_policy_dir
 
@@ -72,17 +78,7 @@ def _eval_system(args: argparse.Namespace) -> int:
         seconds=args.seconds,
     )
     resolve_policy_dir(args.task, args.policy, "interaction" if request.use_v2f else "full")  # fail before the bar
-    bar = tqdm(
-        total=args.trials, desc=f"eval {args.task} ({request.arm}, {args.region})", unit="trial", file=sys.stderr
-    )
-    wins = 0
-
-    def tick(trial: dict) -> None:
-        nonlocal wins
-        wins += int(trial["success"])
-        bar.update(1)
-        bar.set_postfix(success=f"{wins}/{bar.n}")
-
+    bar, tick = _trial_bar(args.trials, f"eval {args.task} ({request.arm}, {args.region})")
     report = evaluate_system(request, workers=args.workers, on_trial=tick)
     bar.close()
     figures = report.to_json()

@@ -60,15 +60,20 @@ class PolicyAfterHandover(Expert):
         handover = yield from self.approach(obs, gripper=self.gripper_during_approach)
         obs = yield Command(handover, self.gripper_during_approach)
         self.policy.reset(handover_pose=obs.tcp_pose.as_vector())
-        execute = self.policy.config.action_execute
-        while True:
-            chunk = self.policy.predict_chunk(to_policy_observation(obs))
-            for k in range(execute):
-                if k:
-                    self.policy.observe(to_policy_observation(obs))
-                if chunk.forces is not None:
-                    self.predicted_forces.append(chunk.forces[k])
-                obs = yield command_from_action(obs, chunk.actions[k])
+        yield from policy_chunks(self.policy, obs, self.predicted_forces.append)
+
+
+def policy_chunks(policy, obs: Observation, on_predicted_force: Callable[[np.ndarray], None] | None = None) -> Script:
+    """The policy closed loop, forever: predict a chunk, execute its first `action_execute` steps, repeat."""
+    execute = policy.config.action_execute
+    while True:
+        chunk = policy.predict_chunk(to_policy_observation(obs))
+        for k in range(execute):
+            if k:
+                policy.observe(to_policy_observation(obs))
+            if on_predicted_force is not None and chunk.forces is not None:
+                on_predicted_force(chunk.forces[k])
+            obs = yield command_from_action(obs, chunk.actions[k])
 
 
 @dataclass
@@ -137,4 +142,4 @@ def evaluate_policy(
     return report
 
 
-__all__ = ["PolicyAfterHandover", "PolicyEvalReport", "command_from_action", "evaluate_policy"]
+__all__ = ["PolicyAfterHandover", "PolicyEvalReport", "command_from_action", "evaluate_policy", "policy_chunks"]

@@ -57,16 +57,10 @@ class PolicyFromHome(Expert):
         self.handover_step = 0
 
     def script(self, obs: Observation) -> Script:
-        from v2f.policy_eval import command_from_action, to_policy_observation
+        from v2f.policy_eval import policy_chunks
 
         self.policy.reset()
-        execute = self.policy.config.action_execute
-        while True:
-            chunk = self.policy.predict_chunk(to_policy_observation(obs))
-            for k in range(execute):
-                if k:
-                    self.policy.observe(to_policy_observation(obs))
-                obs = yield command_from_action(obs, chunk.actions[k])
+        yield from policy_chunks(self.policy, obs)
 
 
 @dataclass(frozen=True)
