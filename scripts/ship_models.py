@@ -75,6 +75,7 @@ def main() -> int:
     parser.add_argument("--task", help="policy: the task it was trained for")
     parser.add_argument("--command", required=True, help="the exact training command")
     parser.add_argument("--data", required=True, help="the exact command(s) that made its data, with their seeds")
+    parser.add_argument("--evaluation", default="", help="the exact command(s) that produced --figures")
     parser.add_argument("--figures", type=Path, nargs="*", default=[], help="evaluation JSON files to record")
     args = parser.parse_args()
     if args.kind == "policy" and not args.task:
@@ -97,6 +98,7 @@ def main() -> int:
         "command": args.command,
         "data": args.data,
         "files": files,
+        "evaluation": args.evaluation,
         "figures": {path.name: summary(json.loads(path.read_text())) for path in args.figures},
     }
     total = sum(f["bytes"] for entry in manifest["models"].values() for f in entry["files"].values())
