@@ -48,6 +48,7 @@ class ForceFlowConfig:
     euler_steps: int = 20
     predict_force: bool = True  # action = motion (7) + next-step wrench (6); False: motion only
     use_force: bool = True  # feed the force history into the vector condition
+    use_fixed_view: bool = True  # False: the fixed camera's frames are blanked (mid-grey) before the encoder
 
     def __post_init__(self) -> None:
         problems = []
@@ -165,6 +166,9 @@ VARIANTS: dict[str, dict] = {
     "no_force_prediction": {"predict_force": False},
     "history1_no_force_prediction": {"force_history": 1, "predict_force": False},
     "no_force": {"use_force": False, "predict_force": False},
+    # Not the paper's: the interaction policy without the global view, which changes with where the
+    # target stands on the table (the spatial-OOD shift); the wrist view is local to the handover.
+    "no_fixed_view": {"use_fixed_view": False},
 }
 
 

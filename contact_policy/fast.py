@@ -28,6 +28,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from contact_policy import flow
 from contact_policy.dit import DiT1D
+from contact_policy.images import visible_views
 from contact_policy.model import Condition, ForceFlow
 from contact_policy.normalizer import images_to_unit_range
 
@@ -44,7 +45,8 @@ class PlainSampler:
     @torch.inference_mode()
     def encode_images(self, images: torch.Tensor) -> torch.Tensor:
         """(N, 2, 3, h, w) uint8 -> (N, sequence_dim) visual tokens."""
-        return self.model.images(images_to_unit_range(images[:, None]))[:, 0]
+        visible = visible_views(images[:, None], self.model.config.use_fixed_view)
+        return self.model.images(images_to_unit_range(visible))[:, 0]
 
     @torch.inference_mode()
     def sample(
@@ -219,6 +221,7 @@ class FastSampler:
         """(N, 2, 3, h, w) uint8 -> (N, sequence_dim) fp32."""
         n = images.shape[0]
         views = self.encoder.views
+        images = visible_views(images, self.config.use_fixed_view)
 
         def unit(x: torch.Tensor) -> torch.Tensor:
             return (x.to(self.dtype) * (2.0 / 255.0) - 1.0).contiguous(memory_format=torch.channels_last)

@@ -11,6 +11,15 @@ import torch
 import torch.nn.functional as F
 
 
+def visible_views(images: torch.Tensor, use_fixed_view: bool) -> torch.Tensor:
+    """(..., 2, 3, h, w) uint8 views in `VIEWS` order; without the fixed view its frames become mid-grey."""
+    if use_fixed_view:
+        return images
+    blanked = images.clone()
+    blanked[..., 0, :, :, :] = 128
+    return blanked
+
+
 def prepare_frames(frames: np.ndarray | torch.Tensor, height: int, width: int) -> torch.Tensor:
     """(N, H, W, 3) uint8 -> (N, 3, height, width) uint8, shrunk with antialiased bilinear filtering."""
     x = torch.as_tensor(np.ascontiguousarray(frames) if isinstance(frames, np.ndarray) else frames)

@@ -11,6 +11,7 @@ from contact_policy import flow
 from contact_policy.config import ForceFlowConfig
 from contact_policy.dit import DiT1D
 from contact_policy.encoders import ImageEncoders, VectorEncoder
+from contact_policy.images import visible_views
 from contact_policy.normalizer import images_to_unit_range
 
 
@@ -63,7 +64,7 @@ class ForceFlow(nn.Module):
         )
 
     def encode(self, batch: PolicyBatch) -> Condition:
-        sequence = self.images(images_to_unit_range(batch.images))
+        sequence = self.images(images_to_unit_range(visible_views(batch.images, self.config.use_fixed_view)))
         vector = self.vector(batch.state, batch.force_history if self.config.use_force else None)
         return Condition(vector, sequence)
 

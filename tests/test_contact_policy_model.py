@@ -101,6 +101,24 @@ def test_every_variant_builds_and_trains_one_step(variant):
         assert model.vector.force[0].in_features == config.force_history * 6
 
 
+@pytest.mark.parametrize(
+    "sampler", [PlainSampler, lambda model, steps: FastSampler(model, steps, compile=False)], ids=["plain", "fast"]
+)
+def test_without_the_fixed_view_only_the_wrist_images_matter(sampler):
+    config = dataclasses.replace(tiny_config(), use_fixed_view=False)
+    torch.manual_seed(0)
+    model = ForceFlow(config).eval()
+    randomize_zero_init(model, seed=0, std=0.2)
+    encode = sampler(model, config.euler_steps).encode_images
+    images = random_batch(config, batch=2).images[:, 0]  # (N, 2 views, 3, h, w)
+    other_fixed, other_wrist = images.clone(), images.clone()
+    other_fixed[:, 0] = 255 - other_fixed[:, 0]
+    other_wrist[:, 1] = 255 - other_wrist[:, 1]
+    tokens = encode(images)
+    assert torch.equal(encode(other_fixed), tokens)
+    assert not torch.allclose(encode(other_wrist), tokens)
+
+
 def test_model_overfits_a_tiny_dataset(store, tmp_path):
     from contact_policy.train import train_policy
 
