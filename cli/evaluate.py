@@ -37,7 +37,7 @@ def _eval_policy(args: argparse.Namespace) -> int:
     bar, tick = _trial_bar(args.trials, f"eval {args.task}")
 
     report = evaluate_policy(
-        lambda: ForceFlowPolicy.from_checkpoint(args.checkpoint, device=args.device),
+        lambda: ForceFlowPolicy.from_checkpoint(args.checkpoint, device=args.device, compile=args.compile),
         args.task,
         args.trials,
         seed=args.seed,
@@ -76,6 +76,7 @@ def _eval_system(args: argparse.Namespace) -> int:
         pointer=args.pointer,
         device=args.device,
         seconds=args.seconds,
+        compile=args.compile,
     )
     resolve_policy_dir(args.task, args.policy, "interaction" if request.use_v2f else "full")  # fail before the bar
     bar, tick = _trial_bar(args.trials, f"eval {args.task} ({request.arm}, {args.region})")
@@ -114,6 +115,11 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     system.add_argument("--workers", type=int, default=1, help="parallel worker processes, one torch thread each")
     system.add_argument("--out", default=None, help="JSON path (default runs/eval/TASK_REGION_ARM.json; .md beside)")
     system.add_argument("--device", default="cpu")
+    system.add_argument(
+        "--compile",
+        action="store_true",
+        help="torch.compile the fast sampler: ~50 s once, then ~2x faster chunks; pays off only after ~500 chunks",
+    )
     system.add_argument("--json", action="store_true")
     system.set_defaults(handler=_eval_system)
 
@@ -125,5 +131,10 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     policy.add_argument("--region", default="train", choices=REGION_NAMES)
     policy.add_argument("--variants", dest="variant", default="seen", choices=VARIANT_NAMES)
     policy.add_argument("--device", default="cpu")
+    policy.add_argument(
+        "--compile",
+        action="store_true",
+        help="torch.compile the fast sampler: ~50 s once, then ~2x faster chunks; pays off only after ~500 chunks",
+    )
     policy.add_argument("--json", action="store_true")
     policy.set_defaults(handler=_eval_policy)

@@ -28,7 +28,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         pointer = None if args.pointer == "oracle" else load_pointer(args.pointer_backend, args.pointer, url=args.url)
         policy = ForceFlowPolicy.from_checkpoint(
-            resolve_policy_dir(task_name, args.policy, "interaction"), device=args.device
+            resolve_policy_dir(task_name, args.policy, "interaction"), device=args.device, compile=args.compile
         )
     except (PointingError, ContactPolicyError) as error:
         print(f"v2f: error: {error}", file=sys.stderr)
@@ -76,6 +76,11 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     run.add_argument("--url", default=None, help="OpenAI-compatible server for --pointer-backend http")
     run.add_argument("--policy", default=None, help="contact-policy checkpoint folder; default: models/policies/TASK")
     run.add_argument("--device", default="cpu")
+    run.add_argument(
+        "--compile",
+        action="store_true",
+        help="torch.compile the fast sampler: ~50 s once, then ~2x faster chunks; pays off only after ~500 chunks",
+    )
     run.add_argument("--rrd", default=None, help="recording path (default runs/TASK_REGION_SEED.rrd)")
     run.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the recording")
     run.add_argument("--json", action="store_true")

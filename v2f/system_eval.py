@@ -74,7 +74,8 @@ class EvalRequest:
     pointer: str | None = None  # keypoint-head folder, or "oracle"; default: the shipped head
     device: str = "cpu"
     seconds: float | None = None  # interaction time limit; default: the task's episode time
-    fast: bool = True  # the compiled sampler (False: eager, no compile time; for tests)
+    fast: bool = True  # the restructured bf16 sampler (False: the plain fp32 one)
+    compile: bool = False  # torch.compile it: ~50 s once per process, worth it only after ~500 chunks
 
     @property
     def arm(self) -> str:
@@ -136,7 +137,10 @@ def _load(request: EvalRequest) -> None:
         return
     mode = "interaction" if request.use_v2f else "full"
     policy = ForceFlowPolicy.from_checkpoint(
-        resolve_policy_dir(request.task, request.policy, mode), request.device, fast=request.fast
+        resolve_policy_dir(request.task, request.policy, mode),
+        request.device,
+        fast=request.fast,
+        compile=request.compile,
     )
     if policy.config.mode != mode:
         raise ConfigError(
