@@ -7,7 +7,7 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
-from cli.output import print_json
+from cli.output import add_compile_flag, print_json
 
 if TYPE_CHECKING:
     from cli.main import CommandGroups
@@ -30,7 +30,6 @@ def _trial_bar(trials: int, description: str):
 
 
 def _eval_policy(args: argparse.Namespace) -> int:
-
     from contact_policy.policy import ForceFlowPolicy
     from v2f.policy_eval import evaluate_policy
 
@@ -61,6 +60,7 @@ def _eval_system(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
+    from pointing.atomic_io import write_text_atomic
     from v2f.errors import ConfigError
     from v2f.system_eval import EvalRequest, evaluate_system, markdown_table, resolve_policy_dir
 
@@ -78,17 +78,14 @@ def _eval_system(args: argparse.Namespace) -> int:
         seconds=args.seconds,
         compile=args.compile,
     )
-    resolve_policy_dir(args.task, args.policy, "interaction" if request.use_v2f else "full")  # fail before the bar
+    resolve_policy_dir(args.task, args.policy, request.mode)  # fail before the bar
     bar, tick = _trial_bar(args.trials, f"eval {args.task} ({request.arm}, {args.region})")
     report = evaluate_system(request, workers=args.workers, on_trial=tick)
     bar.close()
     figures = report.to_json()
     out = Path(args.out or f"runs/eval/{args.task}_{args.region}_{request.arm}.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    temporary = out.with_name(f".{out.name}.tmp")
-    temporary.write_text(json.dumps(figures, indent=1))
-    temporary.replace(out)
-    out.with_suffix(".md").write_text(markdown_table([figures]))
+    write_text_atomic(out, json.dumps(figures, indent=1))
+    write_text_atomic(out.with_suffix(".md"), markdown_table([figures]))
     if args.json:
         print_json(figures)
     print(markdown_table([figures]), file=sys.stderr)
@@ -115,11 +112,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     system.add_argument("--workers", type=int, default=1, help="parallel worker processes, one torch thread each")
     system.add_argument("--out", default=None, help="JSON path (default runs/eval/TASK_REGION_ARM.json; .md beside)")
     system.add_argument("--device", default="cpu")
-    system.add_argument(
-        "--compile",
-        action="store_true",
-        help="torch.compile the fast sampler: ~50 s once, then ~2x faster chunks; pays off only after ~500 chunks",
-    )
+    add_compile_flag(system)
     system.add_argument("--json", action="store_true")
     system.set_defaults(handler=_eval_system)
 
@@ -131,10 +124,6 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     policy.add_argument("--region", default="train", choices=REGION_NAMES)
     policy.add_argument("--variants", dest="variant", default="seen", choices=VARIANT_NAMES)
     policy.add_argument("--device", default="cpu")
-    policy.add_argument(
-        "--compile",
-        action="store_true",
-        help="torch.compile the fast sampler: ~50 s once, then ~2x faster chunks; pays off only after ~500 chunks",
-    )
+    add_compile_flag(policy)
     policy.add_argument("--json", action="store_true")
     policy.set_defaults(handler=_eval_policy)

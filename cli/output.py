@@ -1,4 +1,4 @@
-"""How commands print: people read stderr, programs read one JSON object on stdout."""
+"""How commands print (people read stderr, programs read one JSON object on stdout), and flags they share."""
 
 from __future__ import annotations
 
@@ -9,3 +9,12 @@ import sys
 def print_json(payload: dict) -> None:
     sys.stdout.write(json.dumps(payload) + "\n")
     sys.stdout.flush()
+
+
+def add_compile_flag(parser) -> None:
+    """`--compile` for commands that run a contact policy: one flag, one explanation."""
+    parser.add_argument(
+        "--compile",
+        action="store_true",
+        help="torch.compile the fast sampler: ~50 s once, then ~2x faster chunks; pays off only after ~500 chunks",
+    )

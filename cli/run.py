@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from cli.output import print_json
+from cli.output import add_compile_flag, print_json
 
 if TYPE_CHECKING:
     from cli.main import CommandGroups
@@ -76,11 +76,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     run.add_argument("--url", default=None, help="OpenAI-compatible server for --pointer-backend http")
     run.add_argument("--policy", default=None, help="contact-policy checkpoint folder; default: models/policies/TASK")
     run.add_argument("--device", default="cpu")
-    run.add_argument(
-        "--compile",
-        action="store_true",
-        help="torch.compile the fast sampler: ~50 s once, then ~2x faster chunks; pays off only after ~500 chunks",
-    )
+    add_compile_flag(run)
     run.add_argument("--rrd", default=None, help="recording path (default runs/TASK_REGION_SEED.rrd)")
     run.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the recording")
     run.add_argument("--json", action="store_true")

@@ -47,10 +47,9 @@ def read_manifest() -> dict:
 
 
 def write_manifest(manifest: dict) -> None:
-    MANIFEST.parent.mkdir(parents=True, exist_ok=True)
-    temporary = MANIFEST.with_name(f".{MANIFEST.name}.{os.getpid()}.tmp")
-    temporary.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    os.replace(temporary, MANIFEST)
+    from pointing.atomic_io import write_text_atomic
+
+    write_text_atomic(MANIFEST, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
 
 
 def stage_policy(run: Path, staging: Path) -> None:

@@ -76,6 +76,12 @@ def policy_chunks(policy, obs: Observation, on_predicted_force: Callable[[np.nda
             obs = yield command_from_action(obs, chunk.actions[k])
 
 
+def expert_force_statistic(task, instance, seed: int) -> float:
+    """The scripted expert's force statistic on the same scene: the reference of the force-fidelity cost."""
+    expert = run_episode(task, instance, make_expert(instance, seed), SimConfig(render=False), record=False)
+    return float(expert.force_statistic)
+
+
 @dataclass
 class PolicyEvalReport:
     task: str
@@ -124,8 +130,8 @@ def evaluate_policy(
         episode: EpisodeRecord = run_episode(
             task, instance, controller, SimConfig(), record=False, stop_on_success=True
         )
-        expert = run_episode(task, instance, make_expert(instance, seed + k), SimConfig(render=False), record=False)
-        cost = abs(episode.force_statistic - expert.force_statistic)
+        reference = expert_force_statistic(task, instance, seed + k)
+        cost = abs(episode.force_statistic - reference)
         report.trials += 1
         report.successes += int(episode.success)
         report.force_costs.append(cost)
@@ -133,7 +139,7 @@ def evaluate_policy(
             "seed": seed + k,
             "success": episode.success,
             "force_statistic_n": episode.force_statistic,
-            "expert_force_statistic_n": expert.force_statistic,
+            "expert_force_statistic_n": reference,
             "force_cost_n": cost,
             "summary": episode.summary,
         }
@@ -142,4 +148,11 @@ def evaluate_policy(
     return report
 
 
-__all__ = ["PolicyAfterHandover", "PolicyEvalReport", "command_from_action", "evaluate_policy", "policy_chunks"]
+__all__ = [
+    "PolicyAfterHandover",
+    "PolicyEvalReport",
+    "command_from_action",
+    "evaluate_policy",
+    "expert_force_statistic",
+    "policy_chunks",
+]

@@ -26,7 +26,7 @@ from v2f.errors import ConfigError
 from v2f.robot import Observation
 from v2f.sim.episode import run_episode
 from v2f.sim.robot import SimConfig
-from v2f.sim.tasks import make_expert, make_task
+from v2f.sim.tasks import make_task
 from v2f.sim.tasks.expert import Expert, Script
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
@@ -76,6 +76,11 @@ class EvalRequest:
     seconds: float | None = None  # interaction time limit; default: the task's episode time
     fast: bool = True  # the restructured bf16 sampler (False: the plain fp32 one)
     compile: bool = False  # torch.compile it: ~50 s once per process, worth it only after ~500 chunks
+
+    @property
+    def mode(self) -> str:
+        """The policy mode the arm needs: interaction (after the handover) or full (from home)."""
+        return "interaction" if self.use_v2f else "full"
 
     @property
     def arm(self) -> str:
@@ -129,13 +134,11 @@ _WORKER: dict = {}
 
 def _load(request: EvalRequest) -> None:
     """Models for this process, loaded once per worker."""
-    import torch
-
     from contact_policy.policy import ForceFlowPolicy
 
     if _WORKER.get("request") == request:
         return
-    mode = "interaction" if request.use_v2f else "full"
+    mode = request.mode
     policy = ForceFlowPolicy.from_checkpoint(
         resolve_policy_dir(request.task, request.policy, mode),
         request.device,
@@ -152,12 +155,13 @@ def _load(request: EvalRequest) -> None:
         from pointing.pointer import load_pointer
 
         pointer = load_pointer("keypoint", request.pointer)
-    _WORKER.update(request=request, policy=policy, pointer=pointer, threads=torch.get_num_threads())
+    _WORKER.update(request=request, policy=policy, pointer=pointer)
 
 
 def run_trial(request: EvalRequest, seed: int) -> dict:
     """One seeded episode of the requested arm and the expert on the same scene."""
     from v2f.handover import V2FConfig, V2FEpisode
+    from v2f.policy_eval import expert_force_statistic
 
     _load(request)
     task = make_task(request.task)
@@ -174,14 +178,14 @@ def run_trial(request: EvalRequest, seed: int) -> dict:
         )
         success, statistic = episode.success, episode.force_statistic
         reason = "task completed" if success else "timeout: the task was not completed in time"
-    expert = run_episode(task, instance, make_expert(instance, seed), SimConfig(render=False), record=False)
+    reference = expert_force_statistic(task, instance, seed)
     return {
         "seed": seed,
         "success": bool(success),
         "reason": reason,
         "force_statistic_n": float(statistic),
-        "expert_force_statistic_n": float(expert.force_statistic),
-        "force_cost_n": abs(float(statistic) - float(expert.force_statistic)),
+        "expert_force_statistic_n": reference,
+        "force_cost_n": abs(float(statistic) - reference),
     }
 
 
