@@ -149,6 +149,79 @@ def surface_normal(
     return base_from_camera[:3, :3] @ normal
 
 
+@dataclass(frozen=True)
+class FlatTop:
+    """The flat top face of the object under a pointed pixel: where to go, which way it faces, how it is turned."""
+
+    position: np.ndarray  # (3,) the pixel's ray met with the face's plane, base frame
+    normal: np.ndarray  # (3,) unit, base frame, upwards
+    yaw: float  # rad about the base z axis of the face's sides, in (-pi/4, pi/4]
+    pixels: int  # depth pixels on the face
+
+
+def flat_top(
+    depth: np.ndarray,
+    u: float,
+    v: float,
+    intrinsics: np.ndarray,
+    base_from_camera: np.ndarray,
+    window: int = 15,
+    height_tolerance_m: float = 0.004,
+    min_pixels: int = 30,
+) -> FlatTop:
+    """The flat top face under (u, v) and the yaw of its sides, for targets the tool must line up with.
+
+    A socket's opening or a whiteboard's edges fix how the tool must be turned, while a pointer
+    gives only a pixel, and that pixel may fall into a hole (a socket's cavity), where the depth and
+    the normal at the pixel describe the cavity's floor. The top face is the connected set of
+    pixels whose base-frame height is within `height_tolerance_m` of the highest surface in the
+    `window` around the pixel (its 90th percentile, so a cavity does not drag it down). Its
+    least-squares plane gives the normal and, met with the pixel's ray, the position; the
+    minimum-area rectangle of its footprint gives the sides. Those are defined up to quarter turns,
+    so the caller folds the yaw to its own convention (which side is the long one).
+    """
+    import cv2
+
+    if depth.ndim != 2:
+        raise DeprojectionError(f"depth must be an (H, W) image of metres, got shape {depth.shape}")
+    height, width = depth.shape
+    if not (np.isfinite(u) and np.isfinite(v) and Pixel(u, v).inside(width, height)):
+        raise DeprojectionError(f"pixel ({u:.1f}, {v:.1f}) is outside the {width}x{height} image")
+    values = np.asarray(depth, dtype=float)
+    valid = np.isfinite(values) & (values > 0)
+    rows, cols = np.mgrid[0:height, 0:width]
+    rays = np.stack([cols, rows, np.ones_like(cols)], axis=-1) @ np.linalg.inv(intrinsics).T
+    rotation, origin = base_from_camera[:3, :3], base_from_camera[:3, 3]
+    points = (rays * np.where(valid, values, 0.0)[..., None]) @ rotation.T + origin
+    col, row, half = int(round(u)), int(round(v)), window // 2
+    near = np.zeros_like(valid)
+    near[max(row - half, 0) : row + half + 1, max(col - half, 0) : col + half + 1] = True
+    if not (valid & near).any():
+        raise DeprojectionError(f"no valid depth within {half} px of pixel ({u:.1f}, {v:.1f}) for its top face")
+    top = float(np.percentile(points[..., 2][valid & near], 90))
+    face = valid & (np.abs(points[..., 2] - top) <= height_tolerance_m)
+    _, labels = cv2.connectedComponents(face.astype(np.uint8), connectivity=8)
+    counts = np.bincount(labels[face & near], minlength=int(labels.max()) + 1)
+    counts[0] = 0
+    cloud = points[labels == int(np.argmax(counts))] if counts.max() > 0 else np.zeros((0, 3))
+    if cloud.shape[0] < min_pixels:
+        raise DeprojectionError(
+            f"the flat top under pixel ({u:.1f}, {v:.1f}) has {cloud.shape[0]} depth pixels, fewer than "
+            f"{min_pixels}: too small to fit; point at the object's top face or move the camera closer"
+        )
+    centroid = cloud.mean(axis=0)
+    normal = np.linalg.svd(cloud - centroid, full_matrices=False)[2][2]
+    normal = normal if normal[2] >= 0 else -normal
+    ray = rotation @ np.linalg.solve(intrinsics, np.array([u, v, 1.0]))
+    along = float(np.dot(normal, ray))
+    if abs(along) < 1e-6:
+        raise DeprojectionError(f"the ray through pixel ({u:.1f}, {v:.1f}) grazes its top face; view it from above")
+    position = origin + ray * float(np.dot(normal, centroid - origin)) / along
+    _, _, angle_deg = cv2.minAreaRect(cloud[:, :2].astype(np.float32))
+    yaw = float((np.deg2rad(angle_deg) + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+    return FlatTop(position=position, normal=normal, yaw=yaw, pixels=int(cloud.shape[0]))
+
+
 def deproject_waypoint(
     pixel: Pixel,
     depth: np.ndarray,

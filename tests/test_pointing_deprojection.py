@@ -5,7 +5,10 @@ import pytest
 
 from pointing.deprojection import (
     DeprojectionError,
+    deproject_pixel,
     deproject_waypoint,
+    flat_top,
+    pixel_depth,
     project_points,
     robust_depth,
     surface_normal,
@@ -98,3 +101,45 @@ def test_bad_pixels_and_empty_depth_are_clear_errors(scene):
         surface_normal(sparse, 100.0, 100.0, K, pose)
     with pytest.raises(DeprojectionError, match="odd"):
         robust_depth(depth, 100.0, 100.0, window=4)
+
+
+def _task_view(name: str, seed: int, region: str):
+    from v2f.sim.tasks import make_task
+
+    task = make_task(name)
+    instance = task.sample(seed, region)
+    robot = SimRobot(SimConfig(world=instance.world(), scene_hook=lambda spec: task.build(spec, instance)))
+    try:
+        observation = robot.reset(seed=seed)
+    finally:
+        robot.close()
+    camera = observation.fixed_camera
+    return instance, observation.depth_fixed, camera.intrinsics, camera.base_from_camera
+
+
+@pytest.mark.parametrize(
+    ("name", "offset", "seed", "region"),
+    [("plug", 0.0, 3, "train"), ("plug", 0.0, 4, "ood"), ("clean_whiteboard", np.pi / 2, 5, "ood")],
+)
+def test_flat_top_reads_a_socket_through_its_cavity_and_a_board_turned_either_way(name, offset, seed, region):
+    instance, depth, K, pose = _task_view(name, seed, region)
+    pixel = _pixel(instance.keypoint, K, pose)
+    top = flat_top(depth, pixel.u, pixel.v, K, pose)
+    assert np.linalg.norm(top.position - instance.keypoint) < 0.002
+    assert np.degrees(np.arccos(np.clip(top.normal @ instance.normal, -1, 1))) < 2.0
+    yaw_error = (top.yaw + offset - instance.tool_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+    assert abs(np.degrees(yaw_error)) < 3.0
+    # The pixel itself looks into the socket's cavity: depth there is the cavity's floor.
+    if name == "plug":
+        floor = deproject_pixel(pixel.u, pixel.v, pixel_depth(depth, pixel.u, pixel.v), K, pose)
+        assert instance.keypoint[2] - floor[2] > 0.01
+
+
+def test_flat_top_refuses_a_face_too_small_to_read(scene):
+    depth, K, pose = scene
+    pixel = _pixel((0.50, 0.15, 0.06), K, pose)
+    assert flat_top(depth, pixel.u, pixel.v, K, pose).pixels > 30
+    with pytest.raises(DeprojectionError, match="too small"):
+        flat_top(depth, pixel.u, pixel.v, K, pose, min_pixels=100_000)
+    with pytest.raises(DeprojectionError, match="outside"):
+        flat_top(depth, -5.0, pixel.v, K, pose)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.errors import NoPathError, PlannerError, StartInCollisionError, TargetInCollisionError
-from pointing.deprojection import deproject_waypoint
+from pointing.deprojection import deproject_waypoint, flat_top
 from pointing.errors import PointingError
 from v2f.errors import ConfigError
 from v2f.geometry import Pose, rotation_error
@@ -74,6 +74,7 @@ class RunResult:
     pixel: tuple[float, float] | None = None
     waypoint: list[float] | None = None
     normal: list[float] | None = None
+    approach_yaw_rad: float | None = None  # tool yaw of the approach pose about the normal
     stage_seconds: dict[str, float] = field(default_factory=dict)
     planning_ms: float | None = None
     peak_force_n: float = 0.0
@@ -89,6 +90,7 @@ class RunResult:
             "pixel": self.pixel,
             "waypoint": self.waypoint,
             "normal": self.normal,
+            "approach_yaw_rad": self.approach_yaw_rad,
             "stage_seconds": self.stage_seconds,
             "planning_ms": self.planning_ms,
             "peak_force_n": self.peak_force_n,
@@ -210,21 +212,29 @@ class V2FEpisode:
             pixel = pointer.point(obs.rgb_fixed, instruction)[0]
         except PointingError as error:
             return self._fail(result, f"no point found: {error}", began, Stage.APPROACH)
+        yaw_offset = self.task.flat_top_yaw_offset_rad
         try:
-            waypoint = deproject_waypoint(pixel, obs.depth_fixed, camera.intrinsics, camera.base_from_camera)
+            if yaw_offset is None:
+                waypoint = deproject_waypoint(pixel, obs.depth_fixed, camera.intrinsics, camera.base_from_camera)
+                position, normal, yaw = waypoint.position, waypoint.normal, 0.0
+            else:  # the tool lines up with the target's top face, read from depth
+                top = flat_top(obs.depth_fixed, pixel.u, pixel.v, camera.intrinsics, camera.base_from_camera)
+                position, normal, yaw = top.position, top.normal, top.yaw + yaw_offset
         except PointingError as error:
             return self._fail(result, f"no point found: {error}", began, Stage.APPROACH)
-        normal = waypoint.normal if waypoint.normal[2] > 0.5 else np.array([0.0, 0.0, 1.0])
-        result.pixel, result.waypoint, result.normal = (pixel.u, pixel.v), waypoint.position.tolist(), normal.tolist()
+        normal = normal if normal[2] > 0.5 else np.array([0.0, 0.0, 1.0])
+        result.pixel, result.waypoint, result.normal = (pixel.u, pixel.v), position.tolist(), normal.tolist()
+        result.approach_yaw_rad = float(yaw)
         if self._recorder:
             self._recorder.scene(obs)
-            self._recorder.pointing((pixel.u, pixel.v), waypoint.position, normal)
+            self._recorder.pointing((pixel.u, pixel.v), position, normal)
         self._stage(
-            f"pointed at pixel ({pixel.u:.1f}, {pixel.v:.1f}) -> waypoint {np.round(waypoint.position, 3).tolist()} m"
+            f"pointed at pixel ({pixel.u:.1f}, {pixel.v:.1f}) -> waypoint {np.round(position, 3).tolist()} m, "
+            f"tool yaw {np.degrees(yaw):.1f} deg"
         )
-        goal = Pose(waypoint.position + normal * self.config.standoff_m, tool_orientation(normal, 0.0))
+        goal = Pose(position + normal * self.config.standoff_m, tool_orientation(normal, yaw))
         objects = scene_objects(self._robot)
-        target = min(objects, key=lambda o: np.linalg.norm(np.array(o.position) - waypoint.position)).name
+        target = min(objects, key=lambda o: np.linalg.norm(np.array(o.position) - position)).name
         try:
             planner = motion_planner(self.instance.tool, objects)
             plan = planner.plan(self._robot.joints, goal.as_matrix(), seed=self.seed, target_object=target)

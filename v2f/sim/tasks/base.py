@@ -108,6 +108,10 @@ class Task(ABC):
     force_limit_n: float  # the safety limit: a policy that exceeds it has failed
     instructions: tuple[str, ...]  # templates with {colour}
     episode_seconds: float = 25.0  # time limit of an episode
+    # How a run that knows only a pointed pixel turns the tool (the expert reads `tool_yaw` from the
+    # ground truth): None keeps yaw 0; a number lines the tool up with the sides of the target's
+    # flat top, seen in depth (`pointing.deprojection.flat_top`), turned by that many radians.
+    flat_top_yaw_offset_rad: float | None = None
 
     def sample(self, seed: int, region: str = "train", variant: str = "seen") -> TaskInstance:
         if region not in REGIONS:

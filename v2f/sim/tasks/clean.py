@@ -147,6 +147,7 @@ class CleanWhiteboardTask(Task):
     tool = "eraser"
     force_statistic = "mean"
     force_limit_n = 30.0
+    flat_top_yaw_offset_rad = np.pi / 2  # the pad's long side across the board (its yaw stays within 45 degrees)
     instructions = (
         "clean the {colour} whiteboard",
         "wipe the marks off the {colour} whiteboard",

@@ -52,6 +52,7 @@ class InsertionTask(Task):
     episode_seconds = 40.0  # the search can take a while
     force_statistic = "peak"
     force_limit_n = 40.0
+    flat_top_yaw_offset_rad = 0.0  # the tool's x axis along the socket's sides (its yaw stays within 45 degrees)
 
     def _sample(self, rng: np.random.Generator, seed: int, region: str, variant: str) -> TaskInstance:
         spec = CONNECTORS[self.name]

@@ -21,11 +21,15 @@ HEAD_HALF = (0.022, 0.016, 0.008)  # pump head box half-sizes
 NECK_RADIUS, NECK_HALF_HEIGHT = 0.011, 0.015
 
 DISTRACTOR_PUMP = (600.0, 3.0, 0.012)  # spring N/m, preload N, travel m
-# Bottles: (body height m, spring N/m, preload N, travel m). "seen" ones are in the training set.
-BOTTLES = {
-    "seen": ((0.12, 350.0, 2.0, 0.010), (0.16, 550.0, 3.0, 0.012), (0.20, 750.0, 4.0, 0.014)),
-    "unseen": ((0.14, 450.0, 2.5, 0.011), (0.22, 900.0, 5.0, 0.016)),
+# Pumps: (spring N/m, preload N, travel m). "seen" ones are in the training set.
+PUMPS = {
+    "seen": ((350.0, 2.0, 0.010), (550.0, 3.0, 0.012), (750.0, 4.0, 0.014)),
+    "unseen": ((450.0, 2.5, 0.011), (900.0, 5.0, 0.016)),
 }
+# Body heights are drawn independently of the pump: were they tied to it, the policy could read
+# the pump from the bottle's silhouette and skip feeling for the bottom, which then fails as soon
+# as the bottle is seen from another angle (the spatial-OOD region).
+BODY_HEIGHT_M = (0.11, 0.21)
 
 
 class PressTask(Task):
@@ -44,13 +48,12 @@ class PressTask(Task):
         n_bottles = int(rng.integers(1, 4))
         xy = place_apart(rng, REGIONS[region], n_bottles, min_distance=0.11, margin=0.04)
         colours = pick_colours(rng, n_bottles)
-        choices = BOTTLES[variant]
-        specs = [choices[int(rng.integers(len(choices)))] for _ in range(n_bottles)]
-        height, stiffness, preload, travel = specs[0]
-        height += float(rng.uniform(-0.01, 0.01))
+        pumps = PUMPS[variant]
+        stiffness, preload, travel = pumps[int(rng.integers(len(pumps)))]
+        heights = rng.uniform(*BODY_HEIGHT_M, size=n_bottles)
+        height = float(heights[0])
         objects, layout = [], {}
-        for i, ((x, y), colour, spec) in enumerate(zip(xy, colours, specs, strict=True)):
-            h = height if i == 0 else spec[0]
+        for i, ((x, y), colour, h) in enumerate(zip(xy, colours, heights, strict=True)):
             name = "target" if i == 0 else f"distractor{i}"
             objects.append(
                 SceneObject(f"{name}_bottle", "cylinder", (BOTTLE_RADIUS, h / 2), (x, y, h / 2), rgba=COLOURS[colour])
