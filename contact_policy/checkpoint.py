@@ -39,7 +39,10 @@ def checkpoint_path(directory: str | os.PathLike) -> Path:
     return Path(directory) / FILENAME
 
 
-def save_checkpoint(directory: str | os.PathLike, checkpoint: Checkpoint) -> Path:
+def save_checkpoint(
+    directory: str | os.PathLike, checkpoint: Checkpoint, int8_scales: dict[str, torch.Tensor] | None = None
+) -> Path:
+    """Write `DIR/checkpoint.pt` atomically; `int8_scales` marks weights stored as int8 (see `export_checkpoint`)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     payload = {
@@ -54,6 +57,8 @@ def save_checkpoint(directory: str | os.PathLike, checkpoint: Checkpoint) -> Pat
         "train_config": checkpoint.train_config.to_dict() if checkpoint.train_config else None,
         "train_state": checkpoint.train_state,
     }
+    if int8_scales:
+        payload["int8_scales"] = int8_scales
     final = directory / FILENAME
     temporary = directory / f".{FILENAME}.{os.getpid()}.tmp"
     torch.save(payload, temporary)
@@ -61,22 +66,50 @@ def save_checkpoint(directory: str | os.PathLike, checkpoint: Checkpoint) -> Pat
     return final
 
 
-def export_checkpoint(
-    source: str | os.PathLike, out: str | os.PathLike, dtype: torch.dtype = torch.float16
-) -> Checkpoint:
-    """An inference-only copy of a training checkpoint: EMA weights only, floating-point parameters in `dtype`.
+PRECISIONS = ("float16", "int8")
+_INT8_MIN_ELEMENTS = 4096  # smaller tensors (biases, norms, embeddings of a few rows) stay float16
+
+
+def export_checkpoint(source: str | os.PathLike, out: str | os.PathLike, precision: str = "float16") -> Checkpoint:
+    """An inference-only copy of a training checkpoint: EMA weights only, stored in `precision`.
 
     The optimiser state and raw weights are what make a training checkpoint large (about 4x the
-    EMA weights); half precision halves the rest. Loading casts the weights back to the model's
-    float32, so only storage precision changes (about 1e-3 relative for float16).
+    EMA weights). `float16` halves the rest (about 1e-3 relative error); `int8` quarters it:
+    every matrix and convolution kernel is stored as symmetric int8 with one float16 scale per
+    output channel (the rest stays float16), which is what lets a policy per task fit in the
+    repository. Loading restores float32 weights either way, so inference code is unchanged.
     """
+    if precision not in PRECISIONS:
+        raise CheckpointError(f"unknown export precision {precision!r}; use one of {', '.join(PRECISIONS)}")
     checkpoint = load_checkpoint(source)
-    checkpoint.weights = {
-        name: tensor.to(dtype) if tensor.is_floating_point() else tensor for name, tensor in checkpoint.weights.items()
-    }
-    checkpoint.train_state = None
-    save_checkpoint(out, checkpoint)
-    return checkpoint
+    weights, scales = {}, {}
+    for name, tensor in checkpoint.weights.items():
+        if not tensor.is_floating_point():
+            weights[name] = tensor
+        elif precision == "int8" and tensor.ndim >= 2 and tensor.numel() >= _INT8_MIN_ELEMENTS:
+            weights[name], scales[name] = _quantize_int8(tensor.float())
+        else:
+            weights[name] = tensor.to(torch.float16)
+    checkpoint.weights, checkpoint.train_state = weights, None
+    save_checkpoint(out, checkpoint, int8_scales=scales)
+    return load_checkpoint(out)
+
+
+def _quantize_int8(tensor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Symmetric per-output-channel (dim 0) int8 and its float16 scales."""
+    peak = tensor.abs().flatten(1).amax(dim=1).clamp_min(1e-12)
+    scale = (peak / 127.0).to(torch.float16).float()
+    shape = (-1,) + (1,) * (tensor.ndim - 1)
+    quantized = torch.round(tensor / scale.view(shape)).clamp(-127, 127).to(torch.int8)
+    return quantized, scale.to(torch.float16)
+
+
+def _dequantize(weights: dict, scales: dict) -> dict:
+    restored = dict(weights)
+    for name, scale in scales.items():
+        q = weights[name]
+        restored[name] = q.float() * scale.float().view((-1,) + (1,) * (q.ndim - 1))
+    return restored
 
 
 def load_checkpoint(
@@ -103,7 +136,7 @@ def load_checkpoint(
     return Checkpoint(
         config=config,
         normalizer=Normalizer.from_dict(payload["normalizer"]),
-        weights=payload["weights"],
+        weights=_dequantize(payload["weights"], payload.get("int8_scales") or {}),
         step=int(payload["step"]),
         preset=payload.get("preset"),
         variant=payload.get("variant"),

@@ -5,7 +5,8 @@
     python scripts/ship_models.py pointer --run runs/head --command "v2f train pointer ..." \
         --data "v2f annotate ..." --figures runs/eval/pointer.json
 
-A policy is exported inference-only (EMA weights in float16, no optimiser state) to
+A policy is exported inference-only (EMA weights, matrices and kernels in int8 with per-channel
+scales, the rest in float16, no optimiser state: about 9.4 MB for the sim preset) to
 models/policies/TASK; a keypoint head is copied to pointing/checkpoints/keypoint_head. The
 manifest entry holds the exact commands, the data seed, each file's sha256 and size, and the
 evaluation figures (the `--figures` JSON as written by the evaluation command). The shipped
@@ -55,7 +56,7 @@ def write_manifest(manifest: dict) -> None:
 def stage_policy(run: Path, staging: Path) -> None:
     from contact_policy.checkpoint import export_checkpoint
 
-    export_checkpoint(run, staging)
+    export_checkpoint(run, staging, precision="int8")
 
 
 def stage_pointer(run: Path, staging: Path) -> None:

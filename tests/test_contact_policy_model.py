@@ -210,7 +210,8 @@ def test_checkpoint_round_trip_gives_identical_chunks(tmp_path):
         assert np.array_equal(chunk.actions, chunks[0].actions) and np.array_equal(chunk.forces, chunks[0].forces)
 
 
-def test_export_drops_training_state_and_keeps_the_chunks(tmp_path):
+@pytest.mark.parametrize("precision", ["float16", "int8"])
+def test_export_drops_training_state_and_keeps_the_chunks(tmp_path, precision):
     config = tiny_config()
     torch.manual_seed(0)
     model = ForceFlow(config).eval()
@@ -219,11 +220,15 @@ def test_export_drops_training_state_and_keeps_the_chunks(tmp_path):
     save_checkpoint(
         tmp_path / "run", Checkpoint(config, unit_normalizer(), model.state_dict(), 9, "tiny", train_state=train_state)
     )
-    export_checkpoint(tmp_path / "run", tmp_path / "export")
+    export_checkpoint(tmp_path / "run", tmp_path / "export", precision=precision)
     exported = load_checkpoint(tmp_path / "export")
     assert exported.train_state is None and exported.step == 9 and exported.config == config
-    assert all(t.dtype == torch.float16 for t in exported.weights.values() if t.is_floating_point())
-    assert (tmp_path / "export/checkpoint.pt").stat().st_size < 0.6 * (tmp_path / "run/checkpoint.pt").stat().st_size
+    assert exported.weights.keys() == model.state_dict().keys()
+    stored = torch.load(tmp_path / "export/checkpoint.pt", weights_only=True)
+    dtypes = {t.dtype for t in stored["weights"].values() if t.is_floating_point() or t.dtype == torch.int8}
+    assert dtypes == ({torch.float16} if precision == "float16" else {torch.float16, torch.int8})
+    size = (tmp_path / "export/checkpoint.pt").stat().st_size / (tmp_path / "run/checkpoint.pt").stat().st_size
+    assert size < (0.6 if precision == "float16" else 0.4)
     rng = np.random.default_rng(1)
     observations = [observation(rng) for _ in range(3)]
     chunks = []
@@ -234,6 +239,11 @@ def test_export_drops_training_state_and_keeps_the_chunks(tmp_path):
         chunks.append(chunk)
     difference = np.abs(chunks[0].actions - chunks[1].actions).max()
     assert 0 < difference < 0.05
+
+
+def test_an_unknown_export_precision_is_refused(tmp_path):
+    with pytest.raises(CheckpointError, match="unknown export precision"):
+        export_checkpoint(tmp_path / "run", tmp_path / "export", precision="int4")
 
 
 def test_checkpoint_from_another_config_names_the_fields(tmp_path):

@@ -104,3 +104,31 @@ def test_pointing_and_planning_failures_end_cleanly(tmp_path, pointer, reason):
     assert not result.success and result.reason.startswith(reason), result.reason
     subprocess.run(["rerun", "rrd", "verify", str(rrd)], check=True, capture_output=True)
     assert "/stages" in _entities(rrd)
+
+
+class Hold(PushDown):
+    """Keeps the tool where the handover left it, and remembers that pose."""
+
+    def reset(self, handover_pose=None, seed=None):
+        self.handover_pose = handover_pose
+
+    def predict_chunk(self, observation=None):
+        return Chunk(np.zeros((64, 7)), np.zeros((64, 6)))
+
+
+def test_a_socket_is_approached_turned_like_it_and_above_its_rim_not_its_cavity_floor():
+    from v2f.geometry import Pose, rotation_error
+    from v2f.sim.tasks.expert import tool_orientation
+
+    task = make_task("plug")
+    instance = task.sample(4, "ood")
+    assert abs(instance.tool_yaw) > np.deg2rad(3)  # a turned socket, or the test shows nothing
+    policy = Hold()
+    result = V2FEpisode(task, instance, None, policy, V2FConfig(interaction_timeout_s=0.2)).run()
+    assert result.stage_seconds.keys() >= {"approach", "handover"}, result.reason
+    assert abs(np.degrees(result.approach_yaw_rad - instance.tool_yaw)) < 3.0
+    pose = Pose(policy.handover_pose[:3], policy.handover_pose[3:])  # position, quaternion (w, x, y, z)
+    expected = instance.keypoint + 0.035 * instance.normal
+    assert np.linalg.norm(pose.position - expected) < 0.004
+    wanted = Pose(expected, tool_orientation(instance.normal, instance.tool_yaw))
+    assert np.degrees(np.linalg.norm(rotation_error(wanted.rotation, pose.rotation))) < 4.0
