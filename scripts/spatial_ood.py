@@ -2,11 +2,14 @@
 both in the `ood` region of the table (targets where no demonstration put them).
 
     python scripts/spatial_ood.py [--tasks press plug clean_whiteboard] [--trials 20] [--workers 2] \
-        [--out runs/eval/spatial_ood] [--json]
+        [--policies models/policies] [--out runs/eval/spatial_ood] [--json]
+    python scripts/spatial_ood.py --reports runs/eval/press_ood_*.json ...   # tabulate, run nothing
 
-Each arm uses the shipped policy of its task (models/policies/TASK for V2F, models/policies/TASK_full
-for the policy alone) unless it is missing, in which case the row says so instead of a figure.
-Writes OUT.json (every report) and OUT.md (the table), and prints the table.
+Each arm uses its task's policy under --policies (TASK for V2F, TASK_full for the policy alone;
+the shipped ones by default) unless it is missing, in which case the row says so instead of a
+figure. With --reports it runs no episodes and tabulates reports that `v2f eval --region ood`
+already wrote (each names its task and arm). Writes OUT.json (every report) and OUT.md (the
+table), and prints the table.
 """
 
 from __future__ import annotations
@@ -37,9 +40,12 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=20_000)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--pointer", default=None, help="keypoint-head folder or 'oracle'; default: the shipped head")
+    parser.add_argument("--policies", type=Path, default=None, help="folder of TASK and TASK_full policies")
+    parser.add_argument("--reports", type=Path, nargs="+", default=None, help="`v2f eval` JSON reports to tabulate")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "eval" / "spatial_ood")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    written = _read_reports(args.reports) if args.reports else None
 
     reports, rows = (
         [],
@@ -51,7 +57,14 @@ def main() -> int:
     for task in args.tasks:
         cells = {}
         for use_v2f in (False, True):
-            request = EvalRequest(task, args.trials, "ood", args.seed, use_v2f, pointer=args.pointer)
+            if written is not None:
+                cells[use_v2f] = written.get((task, "forceflow+v2f" if use_v2f else "policy_alone"))
+                reports += [cells[use_v2f]] if cells[use_v2f] else []
+                continue
+            policy = None
+            if args.policies is not None:
+                policy = str(args.policies / (task if use_v2f else f"{task}_full"))
+            request = EvalRequest(task, args.trials, "ood", args.seed, use_v2f, policy=policy, pointer=args.pointer)
             try:
                 report = evaluate_system(request, workers=args.workers).to_json()
             except ConfigError as error:
@@ -75,6 +88,22 @@ def main() -> int:
     if args.json:
         print(json.dumps({"reports": [{k: v for k, v in r.items() if k != "episodes"} for r in reports]}))
     return 0
+
+
+def _read_reports(paths: list[Path]) -> dict[tuple[str, str], dict]:
+    """`v2f eval` reports by (task, arm); only `ood` ones belong in this table."""
+    found = {}
+    for path in paths:
+        try:
+            report = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise SystemExit(f"{path}: not a readable `v2f eval` JSON report ({error})") from error
+        if not {"task", "arm", "region", "success_rate", "trials"} <= report.keys():
+            raise SystemExit(f"{path}: not a `v2f eval` report (needs task, arm, region, success_rate, trials)")
+        if report["region"] != "ood":
+            raise SystemExit(f"{path}: a {report['region']!r}-region report; the spatial-OOD table takes ood ones")
+        found[(report["task"], report["arm"])] = report
+    return found
 
 
 if __name__ == "__main__":

@@ -86,3 +86,37 @@ def test_cli_writes_json_and_markdown_and_names_a_missing_policy(policies, tmp_p
     assert printed == json.loads(out.read_text())
     assert {"success_rate", "force_cost_n", "trials"} <= set(printed) and printed["trials"] == 1
     assert out.with_suffix(".md").read_text().startswith("| task | region | arm |")
+
+
+def test_spatial_ood_script_tabulates_written_reports_and_refuses_other_regions(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "scripts" / "spatial_ood.py"
+
+    def report(arm, rate, region="ood"):
+        path = tmp_path / f"press_{arm}_{region}.json"
+        fields = {"task": "press", "arm": arm, "region": region, "success_rate": rate, "trials": 20}
+        path.write_text(json.dumps({**fields, "force_cost_n": 3.25, "episodes": []}))
+        return str(path)
+
+    reports = [report("policy_alone", 0.1), report("forceflow+v2f", 0.85)]
+    out = tmp_path / "table"
+    done = subprocess.run(
+        [sys.executable, str(script), "--tasks", "press", "plug", "--reports", *reports, "--out", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    table = out.with_suffix(".md").read_text()
+    assert "| press | 10 % (20) | 85 % (20) | 3.25 |" in table
+    assert "| plug | no policy | no policy |" in table
+    assert [r["arm"] for r in json.loads(done.stdout)["reports"]] == ["policy_alone", "forceflow+v2f"]
+    refused = subprocess.run(
+        [sys.executable, str(script), "--reports", report("forceflow+v2f", 0.9, "train"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    assert refused.returncode != 0 and "ood" in refused.stderr
