@@ -33,7 +33,7 @@ def test_expert_succeeds_and_approach_only_fails(name):
     task = make_task(name)
     instance = task.sample(0, "train")
     episode = run_episode(task, instance, make_expert(instance, 0), FAST)
-    assert episode.success, episode.summary
+    assert episode.success is True, episode.summary  # a Python bool: reports are written as JSON
     assert episode.handover_index > 0 and episode.force_statistic > 1.0
     lazy = run_episode(task, instance, ApproachOnly(instance, np.random.default_rng(0)), FAST)
     assert not lazy.success and lazy.force_statistic < 1.0

@@ -247,6 +247,7 @@ class V2FEpisode:
             tcp = np.array([planner.robot.frame_pose(q)[:3, 3] for q in plan.trajectory.positions])
             self._recorder.planned_path(tcp)
         self._stage(f"planned {plan.trajectory.duration_s:.2f} s in {plan.timings.total_ms:.0f} ms")
+        self._robot.command_gripper(self.task.approach_gripper)
         for q in plan.trajectory.positions[1:]:
             self._robot.command_joints(q)
             obs = self._advance()

@@ -137,7 +137,7 @@ def evaluate_policy(
         report.force_costs.append(cost)
         trial = {
             "seed": seed + k,
-            "success": episode.success,
+            "success": bool(episode.success),
             "force_statistic_n": episode.force_statistic,
             "expert_force_statistic_n": reference,
             "force_cost_n": cost,

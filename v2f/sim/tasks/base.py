@@ -113,6 +113,11 @@ class Task(ABC):
     # flat top, seen in depth (`pointing.deprojection.flat_top`), turned by that many radians.
     flat_top_yaw_offset_rad: float | None = None
 
+    @property
+    def approach_gripper(self) -> float:
+        """Gripper closure (0 open .. 1 closed) the tool holds from the start, as the expert does."""
+        return 0.0
+
     def sample(self, seed: int, region: str = "train", variant: str = "seen") -> TaskInstance:
         if region not in REGIONS:
             raise ConfigError(f"unknown region {region!r}; use one of {', '.join(REGION_NAMES)}")

@@ -72,7 +72,9 @@ class CleanMonitor(Monitor):
                 self.model.geom_rgba[geom, 3] = 0.0  # wiped off: invisible from now on
 
     def success(self) -> bool:
-        return self.cleaned.mean() >= CLEANED_FRACTION and self.peak_force <= self.instance.physical["force_limit_n"]
+        return bool(
+            self.cleaned.mean() >= CLEANED_FRACTION and self.peak_force <= self.instance.physical["force_limit_n"]
+        )
 
     def summary(self) -> dict[str, float]:
         return {"cleaned_fraction": float(self.cleaned.mean()), "peak_force_n": self.peak_force}

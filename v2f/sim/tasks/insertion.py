@@ -54,6 +54,10 @@ class InsertionTask(Task):
     force_limit_n = 40.0
     flat_top_yaw_offset_rad = 0.0  # the tool's x axis along the socket's sides (its yaw stays within 45 degrees)
 
+    @property
+    def approach_gripper(self) -> float:
+        return grip_closure(CONNECTORS[self.name])  # the fingers on the connector, as in every demonstration
+
     def _sample(self, rng: np.random.Generator, seed: int, region: str, variant: str) -> TaskInstance:
         spec = CONNECTORS[self.name]
         n_sockets = int(rng.integers(1, 3))
