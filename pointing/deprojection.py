@@ -45,6 +45,25 @@ def deproject_pixel(
     return base_from_camera[:3, :3] @ point_camera + base_from_camera[:3, 3]
 
 
+def depth_to_points(depth: np.ndarray, intrinsics: np.ndarray, base_from_camera: np.ndarray) -> np.ndarray:
+    """(H, W, 3) base-frame points of every pixel of a depth image; NaN where it has no return."""
+    height, width = depth.shape
+    values = np.asarray(depth, dtype=float)
+    values = np.where(np.isfinite(values) & (values > 0), values, np.nan)
+    rows, cols = np.mgrid[0:height, 0:width]
+    rays = np.stack([cols, rows, np.ones_like(cols)], axis=-1) @ np.linalg.inv(intrinsics).T
+    return (rays * values[..., None]) @ base_from_camera[:3, :3].T + base_from_camera[:3, 3]
+
+
+def _check_pixel(depth: np.ndarray, u: float, v: float) -> None:
+    """A clear error for a depth that is not an image or a pixel outside it."""
+    if depth.ndim != 2:
+        raise DeprojectionError(f"depth must be an (H, W) image of metres, got shape {depth.shape}")
+    height, width = depth.shape
+    if not (np.isfinite(u) and np.isfinite(v) and Pixel(u, v).inside(width, height)):
+        raise DeprojectionError(f"pixel ({u:.1f}, {v:.1f}) is outside the {width}x{height} image")
+
+
 def pixel_depth(depth: np.ndarray, u: float, v: float) -> float:
     """Depth (m) of the pixel nearest to (u, v); raises if (u, v) is outside the image."""
     height, width = depth.shape
@@ -182,17 +201,10 @@ def flat_top(
     """
     import cv2
 
-    if depth.ndim != 2:
-        raise DeprojectionError(f"depth must be an (H, W) image of metres, got shape {depth.shape}")
-    height, width = depth.shape
-    if not (np.isfinite(u) and np.isfinite(v) and Pixel(u, v).inside(width, height)):
-        raise DeprojectionError(f"pixel ({u:.1f}, {v:.1f}) is outside the {width}x{height} image")
-    values = np.asarray(depth, dtype=float)
-    valid = np.isfinite(values) & (values > 0)
-    rows, cols = np.mgrid[0:height, 0:width]
-    rays = np.stack([cols, rows, np.ones_like(cols)], axis=-1) @ np.linalg.inv(intrinsics).T
+    _check_pixel(depth, u, v)
+    points = depth_to_points(depth, intrinsics, base_from_camera)
+    valid = np.isfinite(points[..., 2])
     rotation, origin = base_from_camera[:3, :3], base_from_camera[:3, 3]
-    points = (rays * np.where(valid, values, 0.0)[..., None]) @ rotation.T + origin
     col, row, half = int(round(u)), int(round(v)), window // 2
     near = np.zeros_like(valid)
     near[max(row - half, 0) : row + half + 1, max(col - half, 0) : col + half + 1] = True
@@ -241,13 +253,10 @@ def _surface_patch(
     depth: np.ndarray, u: float, v: float, window: int, tolerance_m: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rows, columns and depths of the valid pixels in the window that lie on the pixel's surface."""
-    if depth.ndim != 2:
-        raise DeprojectionError(f"depth must be an (H, W) image of metres, got shape {depth.shape}")
+    _check_pixel(depth, u, v)
     if window < 1 or window % 2 == 0:
         raise DeprojectionError(f"depth window must be a positive odd number of pixels, got {window}")
     height, width = depth.shape
-    if not (np.isfinite(u) and np.isfinite(v) and Pixel(u, v).inside(width, height)):
-        raise DeprojectionError(f"pixel ({u:.1f}, {v:.1f}) is outside the {width}x{height} image")
     col = min(max(int(round(u)), 0), width - 1)
     row = min(max(int(round(v)), 0), height - 1)
     half = window // 2

@@ -13,6 +13,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from pointing.deprojection import depth_to_points
 from v2f.robot import Observation
 
 FORCE_AXES = ("fx", "fy", "fz")
@@ -81,12 +82,9 @@ class EpisodeRecorder:
             rr.Pinhole(image_from_camera=camera.intrinsics, width=camera.width, height=camera.height),
         )
         self.stream.log("camera/fixed/depth", rr.DepthImage(obs.depth_fixed, meter=1.0))
-        depth = obs.depth_fixed
-        v, u = np.nonzero(depth > 0)
-        z = depth[v, u]
-        rays = np.linalg.solve(camera.intrinsics, np.stack([u, v, np.ones_like(u)]).astype(float))
-        points = (pose[:3, :3] @ (rays * z) + pose[:3, 3:4]).T
-        colours = obs.rgb_fixed[v, u]
+        cloud = depth_to_points(obs.depth_fixed, camera.intrinsics, pose)
+        valid = np.isfinite(cloud[..., 2])
+        points, colours = cloud[valid], obs.rgb_fixed[valid]
         keep = slice(None, None, 2)
         self.stream.log("world/point_cloud", rr.Points3D(points[keep], colors=colours[keep], radii=0.002))
 
