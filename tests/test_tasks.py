@@ -5,10 +5,12 @@ import pytest
 
 from pointing.deprojection import project_points
 from v2f.errors import ConfigError
+from v2f.geometry import Pose
 from v2f.sim.episode import run_episode
 from v2f.sim.robot import SimConfig
 from v2f.sim.tasks import REGIONS, TASK_NAMES, make_expert, make_task
 from v2f.sim.tasks.baselines import ApproachOnly, FixedHeightController
+from v2f.sim.tasks.expert import hold
 
 FAST = SimConfig(render=False)
 
@@ -101,3 +103,20 @@ def test_pointing_samples_cover_every_task_and_region_with_the_keypoint_on_the_t
     for s in samples:
         assert s.mask[int(round(s.target.v)), int(round(s.target.u))], (s.task, s.region)
         assert s.slots["colour"] in s.instruction or s.task in ("plug", "insert")
+
+
+class ReachOut(ApproachOnly):
+    """Approaches, then asks for a point 1.5 m out: what a learned controller can do on a bad day."""
+
+    def script(self, obs):
+        goal = yield from self.approach(obs)
+        yield from hold(Pose(np.array([1.5, 0.0, 0.2]), goal.quaternion), 5)
+
+
+def test_a_rejected_command_ends_only_that_episode_as_a_failure_with_the_reason():
+    task = make_task("press")
+    episode = run_episode(task, task.sample(0), ReachOut(task.sample(0), np.random.default_rng(0)), FAST)
+    assert not episode.success
+    assert episode.stop_reason.startswith("command rejected: pose target [1.5, 0.0, 0.2]"), episode.stop_reason
+    assert "beyond the arm's reach" in episode.stop_reason
+    assert episode.length > 0  # the steps before the rejection are kept

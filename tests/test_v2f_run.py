@@ -96,6 +96,25 @@ def test_force_guard_stops_retreats_and_the_recording_is_complete(tmp_path):
     assert expected <= _entities(rrd)
 
 
+class ReachOut(PushDown):
+    """Commands 1 m beyond wherever the tool is: the robot refuses, and only the episode ends."""
+
+    def predict_chunk(self, observation=None):
+        actions = np.zeros((64, 7))
+        actions[:, 0] = 1.0
+        return Chunk(actions, np.zeros((64, 6)))
+
+
+def test_a_policy_command_out_of_reach_ends_the_episode_with_the_reason(tmp_path):
+    task = make_task("press")
+    rrd = tmp_path / "reach.rrd"
+    result = V2FEpisode(task, task.sample(0), None, ReachOut(), V2FConfig(interaction_timeout_s=2), rrd=rrd).run()
+    assert not result.success and result.reason.startswith("policy command rejected: pose target"), result.reason
+    assert "beyond the arm's reach" in result.reason and "interaction" in result.stage_seconds
+    subprocess.run(["rerun", "rrd", "verify", str(rrd)], check=True, capture_output=True)
+    assert {"/stages", "/world/executed_path"} <= _entities(rrd)
+
+
 @pytest.mark.parametrize(("pointer", "reason"), [(NoPoint(), "no point found"), (FarAway(), "unreachable waypoint")])
 def test_pointing_and_planning_failures_end_cleanly(tmp_path, pointer, reason):
     task = make_task("press")

@@ -21,7 +21,7 @@ import numpy as np
 from planner.errors import NoPathError, PlannerError, StartInCollisionError, TargetInCollisionError
 from pointing.deprojection import deproject_waypoint, flat_top
 from pointing.errors import PointingError
-from v2f.errors import ConfigError
+from v2f.errors import CommandError, ConfigError
 from v2f.geometry import Pose, rotation_error
 from v2f.planning import motion_planner
 from v2f.policy_eval import command_from_action, to_policy_observation
@@ -296,8 +296,12 @@ class V2FEpisode:
                     self.policy.observe(to_policy_observation(obs))
                 predicted = chunk.forces[k] if chunk.forces is not None else None
                 command = command_from_action(obs, chunk.actions[k])
-                self._robot.command_tcp_pose(command.target)
-                self._robot.command_gripper(command.gripper)
+                try:
+                    self._robot.command_tcp_pose(command.target)
+                    self._robot.command_gripper(command.gripper)
+                except CommandError as error:
+                    self._fail(result, f"policy command rejected: {error}", began, Stage.INTERACTION)
+                    return
                 obs = self._advance(predicted)
                 steps_left -= 1
                 if self._guard(obs, result, self._normal):

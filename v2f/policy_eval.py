@@ -118,15 +118,12 @@ def evaluate_policy(
     on_trial: Callable[[dict], None] = lambda _: None,
 ) -> PolicyEvalReport:
     """Run `trials` seeded episodes with the policy after the expert's approach; compare to the expert."""
-    from v2f.sim.tasks.insertion import CONNECTORS, grip_closure
-
     task = make_task(task_name)
     policy = policy_factory()
-    grip = grip_closure(CONNECTORS[task_name]) if task_name in CONNECTORS else 0.0
     report = PolicyEvalReport(task_name, 0, 0)
     for k in range(trials):
         instance = task.sample(seed + k, region, variant)
-        controller = PolicyAfterHandover(instance, np.random.default_rng([seed + k, 11]), policy, grip)
+        controller = PolicyAfterHandover(instance, np.random.default_rng([seed + k, 11]), policy, task.approach_gripper)
         episode: EpisodeRecord = run_episode(
             task, instance, controller, SimConfig(), record=False, stop_on_success=True
         )
@@ -138,6 +135,9 @@ def evaluate_policy(
         trial = {
             "seed": seed + k,
             "success": bool(episode.success),
+            "reason": "task completed"
+            if episode.success
+            else episode.stop_reason or "timeout: the task was not completed in time",
             "force_statistic_n": episode.force_statistic,
             "expert_force_statistic_n": reference,
             "force_cost_n": cost,

@@ -177,7 +177,7 @@ def run_trial(request: EvalRequest, seed: int) -> dict:
             task, instance, controller, SimConfig(), request.seconds, record=False, stop_on_success=True
         )
         success, statistic = episode.success, episode.force_statistic
-        reason = "task completed" if success else "timeout: the task was not completed in time"
+        reason = "task completed" if success else episode.stop_reason or "timeout: the task was not completed in time"
     reference = expert_force_statistic(task, instance, seed)
     return {
         "seed": seed,

@@ -8,6 +8,7 @@ from typing import Protocol
 import numpy as np
 
 from pointing.deprojection import project_points
+from v2f.errors import CommandError
 from v2f.geometry import rotation_error
 from v2f.robot import Observation
 from v2f.sim.robot import SimConfig, SimRobot
@@ -39,6 +40,7 @@ class EpisodeRecord:
     keypoint_pixel: np.ndarray | None = None
     target_mask: np.ndarray | None = None
     first_depth: np.ndarray | None = None
+    stop_reason: str | None = None  # why the episode ended early on a rejected command, else None
     fixed_intrinsics: np.ndarray | None = None
     fixed_extrinsics: np.ndarray | None = None
 
@@ -90,15 +92,19 @@ def run_episode(
             if record:
                 _record_step(episode, obs, command, record_images=config.render)
             wrenches.append(obs.wrench_tcp)
-            robot.command_tcp_pose(command.target)
-            robot.command_gripper(command.gripper)
+            try:
+                robot.command_tcp_pose(command.target)
+                robot.command_gripper(command.gripper)
+            except CommandError as error:  # a learned controller can ask for the impossible: end this episode
+                episode.stop_reason = f"command rejected: {error}"
+                break
             robot.step()
             monitor.update(robot.data, robot.ft.read())
             if controller.done or (stop_on_success and monitor.success()):
                 break
             obs = robot.observe() if config.render else robot.observe_state()
         episode.handover_index = controller.handover_step if controller.handover_step is not None else 0
-        episode.success = monitor.success()
+        episode.success = monitor.success() and episode.stop_reason is None
         episode.summary = monitor.summary()
         episode.force_statistic = force_statistic(task, np.array(wrenches), episode.handover_index)
         return episode
