@@ -54,7 +54,8 @@ def test_both_arms_run_and_workers_do_not_change_the_figures(policies):
     two = evaluate_system(v2f, workers=2).to_json()
     assert one["trials"] == 2 and [e["seed"] for e in one["episodes"]] == [5, 6]
     for a, b in zip(one["episodes"], two["episodes"], strict=True):  # equal up to float rounding across processes
-        assert a == pytest.approx(b)
+        assert set(a["summary"]) == {"pump_depth_m", "pressed", "released"}  # the task monitor's figures
+        assert a.pop("summary") == pytest.approx(b.pop("summary")) and a == pytest.approx(b)
     for episode in one["episodes"]:
         assert not episode["success"] and episode["reason"].startswith("timeout")  # 1 s cannot press a pump
         assert episode["expert_force_statistic_n"] > 5  # the expert on the same scene did press it

@@ -81,6 +81,7 @@ class RunResult:
     force_statistic_n: float = 0.0
     rrd: str | None = None
     watchdog_warnings: int = 0
+    task_summary: dict[str, float] = field(default_factory=dict)  # the task monitor's figures at the end
 
     def to_json(self) -> dict:
         return {
@@ -97,6 +98,7 @@ class RunResult:
             "force_statistic_n": self.force_statistic_n,
             "rrd": self.rrd,
             "watchdog_warnings": self.watchdog_warnings,
+            "task_summary": self.task_summary,
         }
 
 
@@ -196,6 +198,7 @@ class V2FEpisode:
         finally:
             result.peak_force_n = float(max((np.linalg.norm(w[:3]) for w in self._wrenches), default=0.0))
             result.force_statistic_n = force_statistic(self.task, np.array(self._wrenches)) if self._wrenches else 0.0
+            result.task_summary = self._monitor.summary()
             self._stage(f"{result.stage}: {result.reason}", level="INFO" if result.success else "WARN")
             if recorder:
                 recorder.close()

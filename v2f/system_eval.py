@@ -171,12 +171,13 @@ def run_trial(request: EvalRequest, seed: int) -> dict:
         config = V2FConfig(interaction_timeout_s=request.seconds)
         result = V2FEpisode(task, instance, _WORKER["pointer"], policy, config, seed=seed).run()
         success, reason, statistic = result.success, result.reason, result.force_statistic_n
+        summary = result.task_summary
     else:
         controller = PolicyFromHome(instance, np.random.default_rng([seed, 11]), policy)
         episode = run_episode(
             task, instance, controller, SimConfig(), request.seconds, record=False, stop_on_success=True
         )
-        success, statistic = episode.success, episode.force_statistic
+        success, statistic, summary = episode.success, episode.force_statistic, episode.summary
         reason = "task completed" if success else episode.stop_reason or "timeout: the task was not completed in time"
     reference = expert_force_statistic(task, instance, seed)
     return {
@@ -186,6 +187,7 @@ def run_trial(request: EvalRequest, seed: int) -> dict:
         "force_statistic_n": float(statistic),
         "expert_force_statistic_n": reference,
         "force_cost_n": abs(float(statistic) - reference),
+        "summary": summary,
     }
 
 
