@@ -24,6 +24,9 @@ if TYPE_CHECKING:
 # frame, the instruction, the ground-truth keypoint (pixel and base frame), the target mask, the
 # depth, the camera, and `slots={"colour": ...}` for --instructions templates.
 TASK_SCENE_SAMPLER = ("v2f.sim.tasks.pointing", "pointing_samples")
+# `v2f annotate --scenes` labels such scenes from ground truth into a records JSONL through
+#     scene_records(out, scenes, seed, region, distractors, on_scene) -> {"scenes", "target_records", ...}
+TASK_SCENE_RECORDS = ("v2f.sim.tasks.pointing", "scene_records")
 
 
 def _say(message: str) -> None:
@@ -73,10 +76,34 @@ def _pointer(args: argparse.Namespace):
 # -- v2f annotate -------------------------------------------------------------------------------
 
 
+def _annotate_scenes(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    if args.scenes < 1:
+        raise SystemExit(f"v2f annotate: error: --scenes must be >= 1, got {args.scenes}")
+    module, name = TASK_SCENE_RECORDS
+    scene_records = getattr(importlib.import_module(module), name)
+    with tqdm(total=6 * args.scenes, desc="label scenes", unit="scene", file=sys.stderr) as bar:
+        counts = scene_records(
+            args.out, args.scenes, seed=args.seed, region=args.region, distractors=args.distractors, on_scene=bar.update
+        )
+    if args.json:
+        print_json({**counts, "out": str(Path(args.out).resolve())})
+    _say(
+        f"labelled {counts['scenes']} {args.region} scenes into {args.out}: {counts['target_records']} target and "
+        f"{counts['distractor_records']} distractor queries"
+    )
+    return 0
+
+
 @_known_errors
 def _annotate(args: argparse.Namespace) -> int:
     from pointing.annotation import auto_annotate, open_annotation_server
 
+    if args.scenes is not None:
+        return _annotate_scenes(args)
+    if args.dataset is None:
+        raise SystemExit("v2f annotate: error: name a demonstration store, or pass --scenes N to label fresh scenes")
     if args.auto:
         count = auto_annotate(args.dataset, args.out)
         if args.json:
@@ -305,12 +332,22 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     annotate = commands.add_parser(
         "annotate", help="label target points on a dataset's first frames (local web page, or --auto)"
     )
-    annotate.add_argument("dataset", help="demonstration store (zarr, docs/dataset.md)")
+    annotate.add_argument("dataset", nargs="?", help="demonstration store (zarr, docs/dataset.md)")
     annotate.add_argument("--out", required=True, help="annotation JSONL file (created or resumed)")
     annotate.add_argument("--auto", action="store_true", help="label every episode from its ground-truth keypoint")
     annotate.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     annotate.add_argument("--port", type=int, default=8765, help="port of the page (default 8765; 0 picks a free one)")
-    annotate.add_argument("--json", action="store_true", help="with --auto, print the result as one JSON object")
+    annotate.add_argument(
+        "--scenes", type=int, help="instead of a store: label N fresh scenes per task from ground truth"
+    )
+    annotate.add_argument("--region", default="train", choices=("train", "ood"), help="with --scenes (default train)")
+    annotate.add_argument("--seed", type=int, default=0, help="with --scenes: the first scene seed (default 0)")
+    annotate.add_argument(
+        "--distractors",
+        action="store_true",
+        help="with --scenes: also ask for each distractor in the scene's region, by its colour, on the same image",
+    )
+    annotate.add_argument("--json", action="store_true", help="with --auto or --scenes, print the result as JSON")
     annotate.set_defaults(handler=_annotate)
 
     point = commands.add_parser("point", help="point at what an instruction names in an image (and deproject it)")

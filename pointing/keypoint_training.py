@@ -9,8 +9,8 @@ augmented too (dropped and inserted filler words), so phrasings absent from trai
 
 Every sample whose record has a target mask also gets a twin (`twin_prob`): the target, cut out
 along its mask, is copied elsewhere in the image and either the copy or the original is
-recoloured (a hue rotation of a third to two thirds of the circle); the one that keeps its colour
-is the target. Without twins the head learns a shortcut that training scenes allow and new ones
+recoloured (a hue rotation of 20 to 340 degrees, so that neighbours such as red, orange and
+yellow are told apart too); the one that keeps its colour is the target. Without twins the head learns a shortcut that training scenes allow and new ones
 break: when every training target stands in one half of the table, "the object in that half"
 (which asymmetric lighting tells apart even in flipped images) answers every training question
 and the colour word is ignored. With a twin both objects stand in plausible places and either
@@ -212,7 +212,7 @@ def twin(example: Example, rng: random.Random) -> Example | None:
     region = image[new_top : new_top + box_h, new_left : new_left + box_w]
     region[patch_mask] = example.image[top:bottom, left:right][patch_mask]
     copy_is_target = rng.random() < 0.5
-    image = _rotate_hue(image, example.mask if copy_is_target else copy_mask, rng.randint(30, 150))
+    image = _rotate_hue(image, example.mask if copy_is_target else copy_mask, rng.randint(10, 170))
     point = example.points[0] + (np.array([new_left - left, new_top - top]) if copy_is_target else 0.0)
     return Example(image, example.instruction, point[None], copy_mask if copy_is_target else example.mask)
 

@@ -49,7 +49,8 @@ def check_inside(pixel: Pixel, width: int, height: int, what: str = "pixel") -> 
 
 @dataclass(frozen=True)
 class Source:
-    """Where a record came from: an episode of a demonstration store (docs/dataset.md)."""
+    """Where a record came from: an episode of a demonstration store (docs/dataset.md), or, with
+    `dataset` "sim-scenes", the freshly rendered task scene whose seed is `episode`."""
 
     dataset: str  # path of the store, as given to the annotator
     episode: int

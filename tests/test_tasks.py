@@ -120,3 +120,24 @@ def test_a_rejected_command_ends_only_that_episode_as_a_failure_with_the_reason(
     assert episode.stop_reason.startswith("command rejected: pose target [1.5, 0.0, 0.2]"), episode.stop_reason
     assert "beyond the arm's reach" in episode.stop_reason
     assert episode.length > 0  # the steps before the rejection are kept
+
+
+def test_scene_records_ask_for_distractors_of_the_own_region_by_colour(tmp_path):
+    from pointing.records import image_path, read_records
+    from v2f.sim.tasks.base import REGIONS
+    from v2f.sim.tasks.pointing import scene_records
+
+    out = tmp_path / "labels.jsonl"
+    counts = scene_records(out, scenes=1, seed=2, distractors=True, tasks=("press",))
+    instance = make_task("press").sample(2, "train")
+    in_region = [d for d in instance.distractors if REGIONS["train"].contains(d.keypoint[:2])]
+    assert len(in_region) < len(instance.distractors)  # one stands in the other half: it must be left out
+    assert counts == {"scenes": 1, "target_records": 1, "distractor_records": len(in_region)}
+    target, *others = read_records(out)
+    assert target.instruction == instance.instruction and image_path(target, out).exists()
+    assert [r.image for r in others] == [target.image] * len(others)  # the same frame, other questions
+    for record, wanted in zip(others, in_region, strict=True):
+        assert wanted.colour in record.instruction and instance.target_colour not in record.instruction
+    for record in (target, *others):
+        point = record.points[0]
+        assert record.mask[int(round(point.v)), int(round(point.u))], record.instruction  # the point is on it

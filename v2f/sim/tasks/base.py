@@ -60,6 +60,22 @@ COLOURS: dict[str, tuple[float, float, float, float]] = {
 
 
 @dataclass(frozen=True)
+class Distractor:
+    """A distractor seen as a target of its own: what an instruction naming its colour points at."""
+
+    colour: str
+    keypoint: np.ndarray  # (3,) base frame, the point an expert would approach on it
+    geoms: tuple[str, ...]  # geoms whose pixels form its mask
+
+
+def distractor(colour: str, keypoint: np.ndarray, objects: list[SceneObject], index: int) -> Distractor:
+    prefix = f"distractor{index}_"
+    return Distractor(
+        colour, np.asarray(keypoint, dtype=float), tuple(o.name for o in objects if o.name.startswith(prefix))
+    )
+
+
+@dataclass(frozen=True)
 class TaskInstance:
     """One sampled episode setup. Everything an expert may know is here (ground truth)."""
 
@@ -77,6 +93,7 @@ class TaskInstance:
     tool_yaw: float  # rotation (rad) of the tool about the approach axis the task wants
     target_geoms: tuple[str, ...]  # geoms whose pixels form the target mask
     layout: dict[str, np.ndarray] = field(default_factory=dict)  # task-specific geometry
+    distractors: tuple[Distractor, ...] = ()  # the other objects of the target's kind, for pointing queries
 
     def world(self) -> WorldConfig:
         return WorldConfig(tool=self.tool, objects=self.objects)

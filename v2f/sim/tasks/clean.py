@@ -14,7 +14,16 @@ import numpy as np
 from v2f.geometry import Pose, quat_from_matrix
 from v2f.robot import Observation
 from v2f.sim.model import SceneObject
-from v2f.sim.tasks.base import COLOURS, REGIONS, Monitor, Task, TaskInstance, pick_colours, place_apart
+from v2f.sim.tasks.base import (
+    COLOURS,
+    REGIONS,
+    Monitor,
+    Task,
+    TaskInstance,
+    distractor,
+    pick_colours,
+    place_apart,
+)
 from v2f.sim.tasks.expert import STIFFNESS_N_PER_M, Command, Expert, Script, hold, move, normal_force
 
 PAD_HALF = (0.025, 0.012)  # eraser face half-sizes (tcp x, y)
@@ -228,6 +237,7 @@ class CleanWhiteboardTask(Task):
             tool_yaw=yaw + np.pi / 2,
             target_geoms=("target_board", *[f"mark{k}" for k in range(len(marks))]),
             layout=layout,
+            distractors=tuple(distractor(colours[i], np.array([*xy[i], top]), objects, i) for i in range(1, n_boards)),
         )
 
     def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:
@@ -279,7 +289,7 @@ class CleanVaseTask(Task):
         radius = float(rng.choice(VASE_RADII[variant]))
         yaw = float(rng.uniform(-0.5, 0.5))
         tilt = float(rng.uniform(-0.06, 0.06))  # the axis is perturbed off horizontal
-        objects, layout = [], {}
+        objects, layout, tops = [], {}, []
         for i, ((x, y), colour) in enumerate(zip(xy, colours, strict=True)):
             name = "target" if i == 0 else f"distractor{i}"
             r = radius if i == 0 else float(rng.choice(VASE_RADII["seen"]))
@@ -310,6 +320,7 @@ class CleanVaseTask(Task):
                     rgba=(0.35, 0.3, 0.25, 1),
                 )
             )
+            tops.append(centre + np.array([0.0, 0.0, r]))  # distractors lie level: their top line's middle
             if i == 0:
                 layout.update(centre=centre, axis=axis)
         centre, axis = layout["centre"], layout["axis"]
@@ -357,6 +368,7 @@ class CleanVaseTask(Task):
             tool_yaw=0.0,
             target_geoms=("target_vase", *[f"mark{k}" for k in range(len(marks))]),
             layout=layout,
+            distractors=tuple(distractor(colours[i], tops[i], objects, i) for i in range(1, n_vases)),
         )
 
     def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:

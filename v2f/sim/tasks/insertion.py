@@ -16,7 +16,16 @@ import numpy as np
 from v2f.geometry import Pose, quat_from_matrix
 from v2f.robot import Observation
 from v2f.sim.model import SCENE_CONAFFINITY, SCENE_CONTYPE, SceneObject
-from v2f.sim.tasks.base import COLOURS, REGIONS, Monitor, Task, TaskInstance, pick_colours, place_apart
+from v2f.sim.tasks.base import (
+    COLOURS,
+    REGIONS,
+    Monitor,
+    Task,
+    TaskInstance,
+    distractor,
+    pick_colours,
+    place_apart,
+)
 from v2f.sim.tasks.expert import (
     STIFFNESS_N_PER_M,
     Command,
@@ -105,8 +114,11 @@ class InsertionTask(Task):
             keypoint=top_centre,
             normal=rotation[:, 2],
             tool_yaw=yaw,
-            target_geoms=tuple(f"socket_{part}" for part in ("base", "n", "s", "e", "w")),
+            target_geoms=tuple(f"socket_{part}" for part in SOCKET_PARTS),
             layout={"socket_base": base, "socket_rotation": rotation, "socket_colour": np.array(COLOURS[colours[0]])},
+            distractors=tuple(  # plain blocks: the centre of the top face
+                distractor(colours[i], np.array([*xy[i], 0.05]), objects, i) for i in range(1, n_sockets)
+            ),
         )
 
     def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:
@@ -124,6 +136,9 @@ def _socket_rotation(yaw: float, tilt_x: float, tilt_y: float) -> np.ndarray:
     rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     return rx @ ry @ rz
+
+
+SOCKET_PARTS = ("base", "n", "s", "e", "w", "lip_n", "lip_s", "lip_e", "lip_w")  # the geoms `_add_socket` builds
 
 
 def _add_socket(spec: mujoco.MjSpec, instance: TaskInstance, connector: Connector) -> None:

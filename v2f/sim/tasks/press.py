@@ -13,7 +13,16 @@ import numpy as np
 from v2f.geometry import Pose
 from v2f.robot import Observation
 from v2f.sim.model import SCENE_CONAFFINITY, SCENE_CONTYPE, SceneObject
-from v2f.sim.tasks.base import COLOURS, REGIONS, Monitor, Task, TaskInstance, pick_colours, place_apart
+from v2f.sim.tasks.base import (
+    COLOURS,
+    REGIONS,
+    Distractor,
+    Monitor,
+    Task,
+    TaskInstance,
+    pick_colours,
+    place_apart,
+)
 from v2f.sim.tasks.expert import Command, Expert, Script, hold, move, normal_force
 
 BOTTLE_RADIUS = 0.035
@@ -103,6 +112,14 @@ class PressTask(Task):
             tool_yaw=0.0,
             target_geoms=("target_bottle", "target_neck", "target_head"),
             layout=layout,
+            distractors=tuple(
+                Distractor(
+                    colours[i],
+                    layout[f"distractor{i}_head"] + np.array([0, 0, HEAD_HALF[2]]),
+                    tuple(f"distractor{i}_{part}" for part in ("bottle", "neck", "head")),  # as the target's
+                )
+                for i in range(1, n_bottles)
+            ),
         )
 
     def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:

@@ -13,7 +13,16 @@ import numpy as np
 from v2f.geometry import Pose
 from v2f.robot import Observation
 from v2f.sim.model import SceneObject
-from v2f.sim.tasks.base import COLOURS, REGIONS, Monitor, Task, TaskInstance, pick_colours, place_apart
+from v2f.sim.tasks.base import (
+    COLOURS,
+    REGIONS,
+    Monitor,
+    Task,
+    TaskInstance,
+    distractor,
+    pick_colours,
+    place_apart,
+)
 from v2f.sim.tasks.expert import STIFFNESS_N_PER_M, Command, Expert, Script, hold, move, normal_force
 
 SHEET_M = 0.0001
@@ -44,11 +53,12 @@ class StampTask(Task):
         colours = pick_colours(rng, n_trays)
         height = float(SHEET_M * rng.integers(1, 501))  # 1 to 500 sheets, uniformly
         softness = float(rng.choice(PAPER[variant]))
-        objects = []
+        objects, tops = [], []
         for i, ((x, y), colour) in enumerate(zip(xy, colours, strict=True)):
             name = "target" if i == 0 else f"distractor{i}"
             h = height if i == 0 else float(SHEET_M * rng.integers(1, 500))
             objects.extend(_tray(name, x, y, colour, h))
+            tops.append(np.array([x, y, TRAY_FLOOR + h]))
         x, y = xy[0]
         top = TRAY_FLOOR + height
         return TaskInstance(
@@ -65,6 +75,7 @@ class StampTask(Task):
             normal=np.array([0.0, 0, 1]),
             tool_yaw=0.0,
             target_geoms=tuple(o.name for o in objects if o.name.startswith("target_")),
+            distractors=tuple(distractor(colours[i], tops[i], objects, i) for i in range(1, n_trays)),
         )
 
     def build(self, spec: mujoco.MjSpec, instance: TaskInstance) -> None:
