@@ -13,6 +13,7 @@ MOTION_DIM = 7  # 6-D pose delta (position delta + rotation vector) + gripper co
 FORCE_DIM = 6  # force (N) then torque (N m), tcp frame
 MODES = ("interaction", "full")
 IMAGE_ENCODERS = ("resnet18", "convnet")
+ACTION_ANCHORS = ("step", "chunk")
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,11 @@ class ForceFlowConfig:
     force_history: int = 10  # H, wrench readings fed to the force encoder
     action_horizon: int = 64  # Ha, steps per predicted chunk
     action_execute: int = 32  # steps executed before re-planning
+    # What a chunk's motion rows are relative to. "step": each row to the pose measured at its own
+    # step (the dataset's data/action), so tracking lag feeds back into every command; "chunk": every
+    # row to the pose measured when the chunk was predicted (built from data/target_pose), so the
+    # executed steps of a chunk are one consistent path, whatever the arm's lag (docs/contact_policy.md).
+    action_anchor: str = "step"
     camera_height: int = 240  # the cameras' native frame size (docs/dataset.md)
     camera_width: int = 320
     image_height: int = 240  # the size the encoder sees (frames are resized to it when different)
@@ -54,6 +60,8 @@ class ForceFlowConfig:
         problems = []
         if self.mode not in MODES:
             problems.append(f"mode {self.mode!r} is not one of {MODES}")
+        if self.action_anchor not in ACTION_ANCHORS:
+            problems.append(f"action_anchor {self.action_anchor!r} is not one of {ACTION_ANCHORS}")
         if self.image_encoder not in IMAGE_ENCODERS:
             problems.append(f"image_encoder {self.image_encoder!r} is not one of {IMAGE_ENCODERS}")
         for name in ("obs_horizon", "force_history", "action_horizon", "action_execute", "depth", "heads"):
@@ -153,6 +161,7 @@ PRESETS: dict[str, Preset] = {
             d_model=192,
             depth=6,
             heads=4,
+            action_anchor="chunk",
         ),
         TrainConfig(batch_size=32, max_steps=6000, lr=3e-4, warmup_steps=200, ema_decay=0.999, checkpoint_every=500),
         "light enough for a 2-core CPU in an hour: convnet encoders at 96x128, DiT-1D 192 x 6, batch 32, 6k steps",

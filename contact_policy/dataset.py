@@ -12,6 +12,7 @@ from the approach.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass
 
@@ -24,7 +25,7 @@ from contact_policy.config import MOTION_DIM, VIEWS, ForceFlowConfig
 from contact_policy.errors import DatasetError
 from contact_policy.images import prepare_frames
 from contact_policy.model import PolicyBatch
-from contact_policy.normalizer import Normalizer
+from contact_policy.normalizer import MinMax, Normalizer
 
 STEP_ARRAYS = {
     "data/rgb_fixed": None,  # image shape checked against the config
@@ -104,6 +105,10 @@ class DemoWindows:
         self.wrench = wrench.astype(np.float32)
         self._used = used
         self._build_index()
+        if config.action_anchor == "chunk":
+            target = np.asarray(arrays["data/target_pose"][:], dtype=np.float64)
+            _check_finite(self.path, self.segments, {"target_pose": target})
+            self._anchor = _ChunkAnchor(tcp_pose, target, action[:, 6], ref_rotation)
         self._images = _ImageSource(self.root, self.path, config, used, image_cache_gib)
 
     def __len__(self) -> int:
@@ -125,9 +130,21 @@ class DemoWindows:
         self.force_target_index = np.clip(t + 1 + np.arange(c.action_horizon), first, last)
 
     def fit_normalizer(self) -> Normalizer:
-        """MinMax statistics over every step the windows can touch."""
+        """MinMax statistics over every step the windows can touch (every window's chunk, when anchored)."""
         used = self._used
-        return Normalizer.fit(self.state[used], self.motion[used], self.wrench[used], self.reference_quat)
+        normalizer = Normalizer.fit(self.state[used], self.motion[used], self.wrench[used], self.reference_quat)
+        if self.config.action_anchor == "step":
+            return normalizer
+        low, high = np.full(MOTION_DIM, np.inf), np.full(MOTION_DIM, -np.inf)
+        for block in np.array_split(np.arange(len(self)), max(1, len(self) // 2048)):
+            motion = self._motion(block).reshape(-1, MOTION_DIM)
+            low, high = np.minimum(low, motion.min(0)), np.maximum(high, motion.max(0))
+        return dataclasses.replace(normalizer, motion=MinMax(low, high))
+
+    def _motion(self, ids: np.ndarray) -> np.ndarray:
+        if self.config.action_anchor == "step":
+            return self.motion[self.action_index[ids]]
+        return self._anchor.motion(self.sample_step[ids], self.action_index[ids]).astype(np.float32)
 
     def batch(self, ids: np.ndarray) -> RawWindows:
         ids = np.asarray(ids)
@@ -135,9 +152,31 @@ class DemoWindows:
             images=self._images.gather(self.obs_index[ids]),
             state=torch.from_numpy(self.state[self.obs_index[ids]]),
             force_history=torch.from_numpy(self.wrench[self.force_index[ids]]),
-            motion=torch.from_numpy(self.motion[self.action_index[ids]]),
+            motion=torch.from_numpy(self._motion(ids)),
             force_target=torch.from_numpy(self.wrench[self.force_target_index[ids]]),
         )
+
+
+class _ChunkAnchor:
+    """Motion rows relative to the pose measured at the window's first step (`action_anchor="chunk"`).
+
+    Row j of the window at step t is the commanded target of step t+j minus the pose measured at t:
+    position difference and the rotation vector of R_target R_t^T (base frame, the convention of
+    data/action), turned into the policy frame like the per-step actions, and the gripper command.
+    """
+
+    def __init__(self, tcp_pose: np.ndarray, target: np.ndarray, gripper: np.ndarray, ref_rotation: np.ndarray):
+        self.position, self.target_position = tcp_pose[:, :3], target[:, :3]
+        self.rotation_t = np.swapaxes(frames.quat_to_matrix(tcp_pose[:, 3:]), -1, -2)
+        self.target_rotation = frames.quat_to_matrix(target[:, 3:])
+        self.gripper, self.ref_rotation = gripper, ref_rotation
+
+    def motion(self, anchor: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """`anchor` (B,) step indices, `rows` (B, Ha) -> (B, Ha, 7) in the policy frame."""
+        dp = self.target_position[rows] - self.position[anchor][:, None]
+        dr = frames.matrix_to_rotvec(self.target_rotation[rows] @ self.rotation_t[anchor][:, None])
+        base = np.concatenate([dp, dr, self.gripper[rows][..., None]], axis=-1)
+        return frames.motion_to_frame(base, self.ref_rotation[anchor][:, None])
 
 
 class _ImageSource:
@@ -191,6 +230,8 @@ def _open_store(path: str):
 
 def _check_arrays(root, path: str, config: ForceFlowConfig) -> dict:
     required = [*STEP_ARRAYS, "meta/episode_ends"]
+    if config.action_anchor == "chunk":
+        required.append("data/target_pose")
     if config.mode == "interaction":
         required.append("episode/handover_index")
     missing = [key for key in required if key not in root]
@@ -201,7 +242,8 @@ def _check_arrays(root, path: str, config: ForceFlowConfig) -> dict:
     arrays = {key: root[key] for key in required}
     n = arrays["data/tcp_pose"].shape[0]
     image_shape = (config.camera_height, config.camera_width, 3)
-    for key, tail in STEP_ARRAYS.items():
+    step_arrays = {**STEP_ARRAYS, "data/target_pose": (7,)} if config.action_anchor == "chunk" else STEP_ARRAYS
+    for key, tail in step_arrays.items():
         array = arrays[key]
         expected = image_shape if tail is None else tail
         if tuple(array.shape[1:]) != expected:

@@ -28,28 +28,55 @@ def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(rotation: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) -> (..., 4) unit w, x, y, z with w >= 0."""
-    r = np.asarray(rotation, dtype=np.float64)
-    m = r.reshape(-1, 3, 3)
-    out = np.empty((m.shape[0], 4))
-    trace = np.trace(m, axis1=1, axis2=2)
-    for i, (mat, tr) in enumerate(zip(m, trace, strict=True)):
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            out[i] = [0.25 * s, (mat[2, 1] - mat[1, 2]) / s, (mat[0, 2] - mat[2, 0]) / s, (mat[1, 0] - mat[0, 1]) / s]
-        else:
-            k = int(np.argmax(np.diag(mat)))
-            a, b = (k + 1) % 3, (k + 2) % 3
-            s = 2.0 * np.sqrt(1.0 + mat[k, k] - mat[a, a] - mat[b, b])
-            q = np.empty(4)
-            q[0] = (mat[b, a] - mat[a, b]) / s
-            q[1 + k] = 0.25 * s
-            q[1 + a] = (mat[a, k] + mat[k, a]) / s
-            q[1 + b] = (mat[b, k] + mat[k, b]) / s
-            out[i] = q
-    out /= np.linalg.norm(out, axis=1, keepdims=True)
-    out[out[:, 0] < 0] *= -1
-    return out.reshape((*r.shape[:-2], 4))
+    """(..., 3, 3) -> (..., 4) unit w, x, y, z with w >= 0 (Shepperd's method, vectorised)."""
+    m = np.asarray(rotation, dtype=np.float64)
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    # Four candidate solutions, each well conditioned where its diagonal term is the largest.
+    candidates = np.stack(
+        [
+            np.stack(
+                [
+                    1 + m00 + m11 + m22,
+                    m[..., 2, 1] - m[..., 1, 2],
+                    m[..., 0, 2] - m[..., 2, 0],
+                    m[..., 1, 0] - m[..., 0, 1],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 2, 1] - m[..., 1, 2],
+                    1 + m00 - m11 - m22,
+                    m[..., 0, 1] + m[..., 1, 0],
+                    m[..., 0, 2] + m[..., 2, 0],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 0, 2] - m[..., 2, 0],
+                    m[..., 0, 1] + m[..., 1, 0],
+                    1 - m00 + m11 - m22,
+                    m[..., 1, 2] + m[..., 2, 1],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 1, 0] - m[..., 0, 1],
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 1, 2] + m[..., 2, 1],
+                    1 - m00 - m11 + m22,
+                ],
+                -1,
+            ),
+        ],
+        -2,
+    )
+    best = np.argmax(np.stack([m00 + m11 + m22, m00, m11, m22], -1), axis=-1)
+    q = np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0, -q, q)
 
 
 def matrix_to_rotvec(rotation: np.ndarray) -> np.ndarray:

@@ -5,14 +5,15 @@
     for each control step:
         obs = PolicyObservation(rgb_fixed, rgb_wrist, tcp_pose, gripper, wrench)
         if re-planning:
-            actions, forces = policy.predict_chunk(obs)    # (64, 7) base-frame commands, (64, 6) or None
+            chunk = policy.predict_chunk(obs)    # .actions (64, 7) base-frame commands, .forces (64, 6) or None
         else:
             policy.observe(obs)          # keeps the force history and the last frames current
 
 Every control step must reach the policy (`observe` or `predict_chunk`): the force history is the last
 H steps, not the last H calls. `actions[i]` has the layout of the dataset's `data/action`: target minus
-measured position (3, m, base frame), rotation vector from measured to target (3, rad, base frame),
-gripper command; apply it to the pose measured at step i, as the expert's commands were.
+base position (3, m, base frame), rotation vector from base to target (3, rad, base frame), gripper
+command. The base pose is `chunk.base_pose(measured)`: with `action_anchor="step"` the pose measured at
+step i, as the expert's commands were; with `"chunk"` the pose measured when the chunk was predicted.
 """
 
 from __future__ import annotations
@@ -49,6 +50,13 @@ class PolicyObservation:
 class Chunk(NamedTuple):
     actions: np.ndarray  # (Ha, 7) base-frame commands, layout of data/action
     forces: np.ndarray | None  # (Ha, 6) predicted next-step wrench (tcp frame), None without force prediction
+    # The pose (7,) every row applies to (action_anchor "chunk": the pose measured when the chunk was
+    # predicted); None: row i applies to the pose measured at step i (action_anchor "step").
+    anchor: np.ndarray | None = None
+
+    def base_pose(self, measured: np.ndarray) -> np.ndarray:
+        """The pose (7,) the next row applies to, given the pose measured now."""
+        return measured if self.anchor is None else self.anchor
 
 
 @dataclass
@@ -125,6 +133,7 @@ class ForceFlowPolicy:
         prepared = prepare_frames(np.stack(images), self.config.image_height, self.config.image_width)
         self._frames.append(_Frame(prepared, state))
         self._wrenches.append(wrench)
+        self._last_pose = pose
 
     @torch.inference_mode()
     def predict_chunk(self, observation: PolicyObservation | None = None) -> Chunk:
@@ -155,7 +164,7 @@ class ForceFlowPolicy:
         self.last_normalized = normalized
         motion, force_pred = self.normalizer.unnormalize_action(normalized.astype(np.float64))
         actions = frames.motion_to_base(motion, self._reference[1])
-        return Chunk(actions, force_pred)
+        return Chunk(actions, force_pred, self._last_pose if c.action_anchor == "chunk" else None)
 
     def _image(self, image: np.ndarray, name: str) -> np.ndarray:
         expected = (self.config.camera_height, self.config.camera_width, 3)

@@ -146,3 +146,43 @@ def test_config_rejects_impossible_values():
 
     with pytest.raises(PolicyConfigError, match="d_model 30 is not divisible by heads 4"):
         dataclasses.replace(tiny_config(), d_model=30, heads=4)
+
+
+def test_chunk_anchored_rows_lead_from_the_window_pose_to_each_commanded_target(tmp_path):
+    import zarr
+
+    path = write_store(tmp_path / "demos.zarr", episodes=2, steps=24, handover=6)
+    root = zarr.open_group(str(path), mode="r+")
+    tcp = np.asarray(root["data/tcp_pose"][:], dtype=np.float64)
+    rng = np.random.default_rng(3)
+    turn = frames.rotvec_to_matrix(rng.normal(0, 0.05, (len(tcp), 3)))
+    target = tcp.copy()  # targets ahead of the arm (a lagging controller) and turned a little
+    target[:, :3] += rng.normal(0, 0.003, (len(tcp), 3)) + np.array([0.0, 0.0, -0.006])
+    target[:, 3:] = frames.matrix_to_quat(turn @ frames.quat_to_matrix(tcp[:, 3:]))
+    root["data/target_pose"][:] = target.astype(np.float32)
+    target = np.asarray(root["data/target_pose"][:], dtype=np.float64)
+
+    windows = DemoWindows(path, tiny_config(action_anchor="chunk"))
+    ids = np.array([0, 7, len(windows) - 1])
+    motion = windows.batch(ids).motion.numpy().astype(np.float64)
+    for i, window in enumerate(ids):
+        t = windows.sample_step[window]
+        episode_start = 0 if t < 24 else 24
+        reference = frames.quat_to_matrix(tcp[episode_start + 6, 3:])  # the handover frame
+        base = frames.motion_to_base(motion[i], reference)
+        rows = windows.action_index[window]
+        assert np.allclose(tcp[t, :3] + base[:, :3], target[rows, :3], atol=1e-5)
+        turned = frames.rotvec_to_matrix(base[:, 3:6]) @ frames.quat_to_matrix(tcp[t, 3:])
+        assert np.allclose(turned, frames.quat_to_matrix(target[rows, 3:]), atol=1e-5)
+    # The normaliser covers every window's chunk, so every row lands in [-1, 1].
+    normalizer = windows.fit_normalizer()
+    everything = windows.batch(np.arange(len(windows))).motion
+    scaled = normalizer.motion.normalize(everything).numpy()
+    assert scaled.min() >= -1 - 1e-5 and scaled.max() <= 1 + 1e-5 and np.abs(scaled).max() > 0.99
+
+
+def test_chunk_anchoring_needs_the_commanded_targets(tmp_path):
+    path = write_store(tmp_path / "demos.zarr", drop=("data/target_pose",))
+    with pytest.raises(DatasetError, match="missing data/target_pose"):
+        DemoWindows(path, tiny_config(action_anchor="chunk"))
+    DemoWindows(path, tiny_config())  # per-step rows are data/action: no targets needed

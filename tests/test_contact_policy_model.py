@@ -263,8 +263,9 @@ def test_policy_returns_base_frame_chunks_and_keeps_history():
     randomize_zero_init(model, seed=0, std=0.2)
     policy = ForceFlowPolicy(model, unit_normalizer(), fast=False)
     rng = np.random.default_rng(0)
-    actions, forces = policy.predict_chunk(observation(rng))
+    actions, forces, anchor = policy.predict_chunk(observation(rng))
     assert actions.shape == (config.action_horizon, 7) and forces.shape == (config.action_horizon, 6)
+    assert anchor is None  # tiny_config anchors every row at its own step
     for _ in range(10):
         policy.observe(observation(rng))
     assert len(policy._wrenches) == config.force_history and len(policy._frames) == config.obs_horizon
@@ -322,3 +323,14 @@ def test_compiled_fast_samplers_of_two_models_in_one_process_each_match_their_ow
         tokens = fast.encode_images(batch.images.flatten(0, 1)).view(1, config.obs_horizon, -1)
         out = fast.sample(tokens, batch.state, batch.force_history, noise)
         assert (out - reference).abs().max() < 1e-4, f"model {seed}"
+
+
+def test_a_chunk_anchored_policy_applies_every_row_to_the_pose_it_predicted_from():
+    policy = ForceFlowPolicy(ForceFlow(tiny_config(action_anchor="chunk")).eval(), unit_normalizer(), fast=False)
+    rng = np.random.default_rng(1)
+    seen = observation(rng)
+    chunk = policy.predict_chunk(seen)
+    later = observation(rng).tcp_pose  # where the arm is some steps into the chunk
+    assert np.array_equal(chunk.anchor, seen.tcp_pose) and np.array_equal(chunk.base_pose(later), seen.tcp_pose)
+    per_step = ForceFlowPolicy(ForceFlow(tiny_config()).eval(), unit_normalizer(), fast=False)
+    assert np.array_equal(per_step.predict_chunk(seen).base_pose(later), later)

@@ -24,7 +24,7 @@ from pointing.errors import PointingError
 from v2f.errors import CommandError, ConfigError
 from v2f.geometry import Pose, rotation_error
 from v2f.planning import motion_planner
-from v2f.policy_eval import command_from_action, to_policy_observation
+from v2f.policy_eval import chunk_command, to_policy_observation
 from v2f.recording import EpisodeRecorder
 from v2f.robot import Observation
 from v2f.sim.episode import force_statistic
@@ -298,7 +298,7 @@ class V2FEpisode:
                 if k:
                     self.policy.observe(to_policy_observation(obs))
                 predicted = chunk.forces[k] if chunk.forces is not None else None
-                command = command_from_action(obs, chunk.actions[k])
+                command = chunk_command(chunk, k, obs)
                 try:
                     self._robot.command_tcp_pose(command.target)
                     self._robot.command_gripper(command.gripper)

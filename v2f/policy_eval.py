@@ -33,8 +33,8 @@ def to_policy_observation(obs: Observation):
     )
 
 
-def command_from_action(obs: Observation, action: np.ndarray) -> Command:
-    """Turn one row of `data/action` (position delta, rotation-vector delta, gripper) into a target."""
+def command_from_action(base: Pose, action: np.ndarray) -> Command:
+    """One row of `data/action` (position delta, rotation-vector delta, gripper) applied to `base`: a target."""
     import mujoco
 
     rotation = np.empty(4)
@@ -42,8 +42,8 @@ def command_from_action(obs: Observation, action: np.ndarray) -> Command:
     axis = action[3:6] / angle if angle > 1e-12 else np.array([1.0, 0.0, 0.0])
     mujoco.mju_axisAngle2Quat(rotation, axis, angle)
     target_quat = np.empty(4)
-    mujoco.mju_mulQuat(target_quat, rotation, obs.tcp_pose.quaternion)
-    target = Pose(obs.tcp_pose.position + action[:3], target_quat / np.linalg.norm(target_quat))
+    mujoco.mju_mulQuat(target_quat, rotation, base.quaternion)
+    target = Pose(base.position + action[:3], target_quat / np.linalg.norm(target_quat))
     return Command(target, float(np.clip(action[6], 0.0, 1.0)))
 
 
@@ -73,7 +73,13 @@ def policy_chunks(policy, obs: Observation, on_predicted_force: Callable[[np.nda
                 policy.observe(to_policy_observation(obs))
             if on_predicted_force is not None and chunk.forces is not None:
                 on_predicted_force(chunk.forces[k])
-            obs = yield command_from_action(obs, chunk.actions[k])
+            obs = yield chunk_command(chunk, k, obs)
+
+
+def chunk_command(chunk, k: int, obs: Observation) -> Command:
+    """Row k of a policy chunk as a command, applied to the pose the chunk's rows are relative to."""
+    base = chunk.base_pose(obs.tcp_pose.as_vector())
+    return command_from_action(Pose(base[:3], base[3:]), chunk.actions[k])
 
 
 def expert_force_statistic(task, instance, seed: int) -> float:
@@ -151,6 +157,7 @@ def evaluate_policy(
 __all__ = [
     "PolicyAfterHandover",
     "PolicyEvalReport",
+    "chunk_command",
     "command_from_action",
     "evaluate_policy",
     "expert_force_statistic",
