@@ -104,7 +104,7 @@ def test_a_twin_keeps_the_named_colour_on_the_target_and_recolours_the_other():
         assert in_mask(Pixel(*doubled.points[0]), doubled.mask)
         other = (hsv[..., 1] > 60) & ~doubled.mask
         assert other.sum() == mask.sum()  # one more block, as large, in another colour
-        assert np.all((hsv[..., 0][other] > 10) & (hsv[..., 0][other] < 170))
+        assert np.all((hsv[..., 0][other] >= 10) & (hsv[..., 0][other] <= 170))  # 20 degrees or more away
         moved += not np.array_equal(doubled.mask, mask)
     assert 5 < moved < 25  # the copy is the target about half the time
     assert twin(Example(image, "press the red block", np.array([[26.5, 34.5]])), rng) is None  # no mask
