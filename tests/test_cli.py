@@ -30,3 +30,20 @@ def test_unknown_command_is_a_usage_error():
     with pytest.raises(SystemExit) as exited:
         main(["fly"])
     assert exited.value.code == 2
+
+
+def test_annotate_scenes_labels_every_task_and_reports_json(tmp_path, capsys):
+    from pointing.records import read_records
+
+    out = tmp_path / "labels.jsonl"
+    assert main(["annotate", "--scenes", "1", "--seed", "2", "--distractors", "--out", str(out), "--json"]) == 0
+    counts = json.loads(capsys.readouterr().out)
+    records = read_records(out)
+    assert counts["scenes"] == 6 and counts["target_records"] == 6
+    assert len(records) == 6 + counts["distractor_records"] and counts["distractor_records"] >= 1  # seed 2: press
+    assert {r.source.task for r in records} == {"stamp", "plug", "press", "insert", "clean_whiteboard", "clean_vase"}
+
+
+def test_annotate_needs_a_store_or_scenes(tmp_path):
+    with pytest.raises(SystemExit, match="name a demonstration store, or pass --scenes N"):
+        main(["annotate", "--out", str(tmp_path / "labels.jsonl")])
