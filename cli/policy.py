@@ -37,6 +37,8 @@ def _train(args: argparse.Namespace) -> int:
     _set_threads(args.threads)
     try:
         overrides = {"mode": args.mode} if args.mode else {}
+        if args.action_anchor:
+            overrides["action_anchor"] = args.action_anchor
         config, train = preset(args.preset, args.variant, **overrides)
         changes = {
             key: value
@@ -115,6 +117,11 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     train.add_argument("--preset", choices=sorted(PRESETS), default="sim")
     train.add_argument("--variant", choices=list(VARIANTS), default="full", help="the paper's ablations")
     train.add_argument("--mode", choices=["interaction", "full"], help="default: the preset's (interaction)")
+    train.add_argument(
+        "--action-anchor",
+        choices=["step", "chunk"],
+        help="what chunk rows are relative to (default: the preset's; docs/contact_policy.md)",
+    )
     train.add_argument("--out", required=True, help="run folder: checkpoint.pt and metrics.csv")
     train.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     train.add_argument("--steps", type=int, help="override the preset's max_steps")
