@@ -27,7 +27,7 @@ from v2f.planning import motion_planner
 from v2f.policy_eval import chunk_command, to_policy_observation
 from v2f.recording import EpisodeRecorder
 from v2f.robot import Observation
-from v2f.sim.episode import force_statistic
+from v2f.sim.episode import TIMEOUT_REASON, force_statistic
 from v2f.sim.model import SceneObject
 from v2f.sim.robot import SimConfig, SimRobot
 from v2f.sim.tasks import Task, TaskInstance
@@ -326,7 +326,7 @@ class V2FEpisode:
                     result.success, result.stage, result.reason = True, Stage.DONE.value, "task completed"
                     result.stage_seconds["interaction"] = time.perf_counter() - began
                     return
-        self._fail(result, "timeout: the task was not completed in time", began, Stage.INTERACTION)
+        self._fail(result, TIMEOUT_REASON, began, Stage.INTERACTION)
 
     # -- plumbing ----------------------------------------------------------------------------------
 

@@ -141,9 +141,7 @@ def evaluate_policy(
         trial = {
             "seed": seed + k,
             "success": bool(episode.success),
-            "reason": "task completed"
-            if episode.success
-            else episode.stop_reason or "timeout: the task was not completed in time",
+            "reason": episode.reason,
             "force_statistic_n": episode.force_statistic,
             "expert_force_statistic_n": reference,
             "force_cost_n": cost,

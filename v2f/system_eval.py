@@ -178,7 +178,7 @@ def run_trial(request: EvalRequest, seed: int) -> dict:
             task, instance, controller, SimConfig(), request.seconds, record=False, stop_on_success=True
         )
         success, statistic, summary = episode.success, episode.force_statistic, episode.summary
-        reason = "task completed" if success else episode.stop_reason or "timeout: the task was not completed in time"
+        reason = episode.reason
     reference = expert_force_statistic(task, instance, seed)
     return {
         "seed": seed,

@@ -15,6 +15,7 @@ from v2f.sim.robot import SimConfig, SimRobot
 from v2f.sim.tasks import Task, TaskInstance
 from v2f.sim.tasks.expert import Command
 
+TIMEOUT_REASON = "timeout: the task was not completed in time"
 CONTACT_FORCE_N = 5.0  # the paper's threshold for "in contact" in the mean-force statistic
 
 
@@ -43,6 +44,13 @@ class EpisodeRecord:
     stop_reason: str | None = None  # why the episode ended early on a rejected command, else None
     fixed_intrinsics: np.ndarray | None = None
     fixed_extrinsics: np.ndarray | None = None
+
+    @property
+    def reason(self) -> str:
+        """Why the episode ended, in the words of `v2f eval` and `v2f run`."""
+        if self.success:
+            return "task completed"
+        return self.stop_reason or TIMEOUT_REASON
 
     @property
     def length(self) -> int:
