@@ -12,7 +12,7 @@ from contact_policy.checkpoint import Checkpoint, save_checkpoint
 from contact_policy.model import ForceFlow
 from contact_policy.normalizer import MinMax, Normalizer
 from v2f.errors import ConfigError
-from v2f.system_eval import EvalRequest, evaluate_system, markdown_table
+from v2f.system_eval import EvalRequest, evaluate_system, markdown_table, reason_kind
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -56,6 +56,7 @@ def test_both_arms_run_and_workers_do_not_change_the_figures(policies):
     for a, b in zip(one["episodes"], two["episodes"], strict=True):  # equal up to float rounding across processes
         assert set(a["summary"]) == {"pump_depth_m", "pressed", "released"}  # the task monitor's figures
         assert a.pop("summary") == pytest.approx(b.pop("summary")) and a == pytest.approx(b)
+    assert one["reasons"] == {"timeout": 2}  # tallied by kind, not by the full text
     for episode in one["episodes"]:
         assert not episode["success"] and episode["reason"].startswith("timeout")  # 1 s cannot press a pump
         assert episode["expert_force_statistic_n"] > 5  # the expert on the same scene did press it
@@ -87,6 +88,13 @@ def test_cli_writes_json_and_markdown_and_names_a_missing_policy(policies, tmp_p
     assert printed == json.loads(out.read_text())
     assert {"success_rate", "force_cost_n", "trials"} <= set(printed) and printed["trials"] == 1
     assert out.with_suffix(".md").read_text().startswith("| task | region | arm |")
+
+
+def test_reasons_tally_by_their_kind():
+    rejected = "command rejected: pose target [0.693, -0.461, 0.251] is 0.832 m from the shoulder"
+    assert reason_kind(rejected) == reason_kind(rejected.replace("0.693", "0.659")) == "command rejected"
+    assert reason_kind("task completed") == "task completed"
+    assert reason_kind("force limit: 42.7 N exceeded 40 N; retreated 3 cm") == "force limit"
 
 
 def test_spatial_ood_script_tabulates_written_reports_and_refuses_other_regions(tmp_path):

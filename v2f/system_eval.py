@@ -104,7 +104,8 @@ class SystemEvalReport:
         r = self.request
         reasons: dict[str, int] = {}
         for episode in self.episodes:
-            reasons[episode["reason"]] = reasons.get(episode["reason"], 0) + 1
+            kind = reason_kind(episode["reason"])
+            reasons[kind] = reasons.get(kind, 0) + 1
         return {
             "task": r.task,
             "region": r.region,
@@ -116,6 +117,12 @@ class SystemEvalReport:
             "reasons": reasons,
             "episodes": self.episodes,
         }
+
+
+def reason_kind(reason: str) -> str:
+    """The kind of an episode's end ("timeout", "force limit", "command rejected"): its text before
+    the first colon, so that trials that failed the same way tally together whatever the figures."""
+    return reason.split(":", 1)[0].strip()
 
 
 def markdown_table(reports: list[dict]) -> str:

@@ -250,6 +250,11 @@ class InsertionExpert(Expert):
     SEARCH_SPEED = 0.02
     SPIRAL_PITCH = 0.0012  # below the funnel's capture width, with room for the tool's lag
     MAX_SEARCH_RADIUS = 0.014
+    # A dip below this share of the lips' height means the tip is on a funnel's slope. With high
+    # friction the connector does not slide far down the slope under the light search force, so
+    # the threshold sits above the slope's middle.
+    DIP = 0.75
+    WIGGLE_STEPS = 30  # stalled steps of wiggling before the push gives up (1 s)
 
     def script(self, obs: Observation) -> Script:
         inst = self.instance
@@ -278,7 +283,7 @@ class InsertionExpert(Expert):
             # down, and the search goes on).
             depth = self.SEARCH_FORCE_N / STIFFNESS_N_PER_M
             moved = 0  # after a stall, slide on for a while before looking for the next dip
-            while moved < (0 if attempt == 0 else 15) or height(obs) > rim + 0.6 * connector.chamfer:
+            while moved < (0 if attempt == 0 else 15) or height(obs) > rim + self.DIP * connector.chamfer:
                 moved += 1
                 radius = self.SPIRAL_PITCH * theta / (2 * np.pi)
                 if radius > self.MAX_SEARCH_RADIUS:
@@ -292,14 +297,18 @@ class InsertionExpert(Expert):
             # Push home, laterally compliant: the lateral target follows the connector, so the funnel
             # and the cavity walls centre it; the axial force is bounded; stop at the floor.
             heights: list[float] = []
+            stalled_for = 0
             for k in range(90):
                 current = height(obs)
                 heights.append(current)
                 if current <= floor + 0.0004 or normal_force(obs, normal) > self.PUSH_FORCE_N + 4.0:
                     break
                 stalled = len(heights) > 8 and heights[-9] - current < 0.0003
+                stalled_for = stalled_for + 1 if stalled else 0
                 if stalled and current > rim + 0.3 * connector.chamfer:
                     break  # stalled on the lips or the block's top: not at the entrance
+                if stalled_for > self.WIGGLE_STEPS:
+                    break  # a wiggle that long frees a jammed entrance; this is the flat top beside the lips
                 lateral = obs.tcp_pose.position - normal * current
                 if stalled:  # jammed at the entrance: wiggle while pushing
                     lateral = lateral + 0.0004 * (np.sin(0.9 * k) * u + np.cos(1.3 * k) * v)

@@ -194,7 +194,11 @@ class PressMonitor(Monitor):
 class PressExpert(Expert):
     """Touch the pump, push down steadily, stop when the pump bottoms out, let it spring back."""
 
-    SPEED = 0.02  # m/s while pressing
+    # Slow enough that a stroke outlasts one executed chunk (32 steps, 1.07 s at 30 Hz): a policy
+    # that learns from these demonstrations then re-plans mid-stroke and can feel the bottom coming.
+    # At 0.02 m/s a whole stroke fitted inside one chunk and the policy released the stiffest pump
+    # early (docs/contact_policy.md, "Press at human speed").
+    SPEED = 0.006  # m/s while pressing
 
     def script(self, obs: Observation) -> Script:
         normal = self.instance.normal
@@ -208,7 +212,7 @@ class PressExpert(Expert):
             + self.instance.physical["spring_n_per_m"] * (self.instance.physical["travel_m"])
         )
         target = contact
-        for _ in range(90):
+        for _ in range(int(0.03 / (self.SPEED / 30.0))):  # at most 3 cm past the touch
             target = Pose(target.position - normal * self.SPEED / 30.0, target.quaternion)
             obs = yield Command(target)
             if normal_force(obs, normal) > bottom_force + 2.0:
