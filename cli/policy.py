@@ -108,7 +108,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:
-    from contact_policy.config import PRESETS, VARIANTS
+    from contact_policy.config import ACTION_ANCHORS, PRESETS, VARIANTS
 
     train = groups["train"].add_parser(
         "policy", help="train ForceFlow on a demonstration store (torchrun for several processes)"
@@ -119,7 +119,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     train.add_argument("--mode", choices=["interaction", "full"], help="default: the preset's (interaction)")
     train.add_argument(
         "--action-anchor",
-        choices=["step", "chunk"],
+        choices=list(ACTION_ANCHORS),
         help="what chunk rows are relative to (default: the preset's; docs/contact_policy.md)",
     )
     train.add_argument("--out", required=True, help="run folder: checkpoint.pt and metrics.csv")

@@ -13,7 +13,8 @@ Every control step must reach the policy (`observe` or `predict_chunk`): the for
 H steps, not the last H calls. `actions[i]` has the layout of the dataset's `data/action`: target minus
 base position (3, m, base frame), rotation vector from base to target (3, rad, base frame), gripper
 command. The base pose is `chunk.base_pose(measured)`: with `action_anchor="step"` the pose measured at
-step i, as the expert's commands were; with `"chunk"` the pose measured when the chunk was predicted.
+step i, as the expert's commands were; with `"chunk"` the pose measured when the chunk was predicted;
+with `"hybrid"` that pose, moved along the policy frame's z axis to where the arm is measured now.
 """
 
 from __future__ import annotations
@@ -53,10 +54,19 @@ class Chunk(NamedTuple):
     # The pose (7,) every row applies to (action_anchor "chunk": the pose measured when the chunk was
     # predicted); None: row i applies to the pose measured at step i (action_anchor "step").
     anchor: np.ndarray | None = None
+    # A unit base-frame axis along which the rows apply to the pose measured at their own step
+    # (action_anchor "hybrid": the policy frame's z); None: the anchor holds along every axis.
+    axial: np.ndarray | None = None
 
     def base_pose(self, measured: np.ndarray) -> np.ndarray:
         """The pose (7,) the next row applies to, given the pose measured now."""
-        return measured if self.anchor is None else self.anchor
+        if self.anchor is None:
+            return measured
+        if self.axial is None:
+            return self.anchor
+        base = self.anchor.copy()
+        base[:3] += self.axial * float((np.asarray(measured[:3]) - self.anchor[:3]) @ self.axial)
+        return base
 
 
 @dataclass
@@ -164,7 +174,9 @@ class ForceFlowPolicy:
         self.last_normalized = normalized
         motion, force_pred = self.normalizer.unnormalize_action(normalized.astype(np.float64))
         actions = frames.motion_to_base(motion, self._reference[1])
-        return Chunk(actions, force_pred, self._last_pose if c.action_anchor == "chunk" else None)
+        anchor = None if c.action_anchor == "step" else self._last_pose
+        axial = self._reference[1][:, 2].copy() if c.action_anchor == "hybrid" else None
+        return Chunk(actions, force_pred, anchor, axial)
 
     def _image(self, image: np.ndarray, name: str) -> np.ndarray:
         expected = (self.config.camera_height, self.config.camera_width, 3)

@@ -247,7 +247,7 @@ class InsertionExpert(Expert):
 
     SEARCH_FORCE_N = 4.0
     PUSH_FORCE_N = 10.0
-    SEARCH_SPEED = 0.02
+    SEARCH_SPEED = 0.012  # m/s; faster spirals outrun the tool's lag under high friction and miss the funnel
     SPIRAL_PITCH = 0.0012  # below the funnel's capture width, with room for the tool's lag
     MAX_SEARCH_RADIUS = 0.014
     # A dip below this share of the lips' height means the tip is on a funnel's slope. With high
