@@ -13,7 +13,7 @@ MOTION_DIM = 7  # 6-D pose delta (position delta + rotation vector) + gripper co
 FORCE_DIM = 6  # force (N) then torque (N m), tcp frame
 MODES = ("interaction", "full")
 IMAGE_ENCODERS = ("resnet18", "convnet")
-ACTION_ANCHORS = ("step", "chunk", "hybrid")
+ACTION_ANCHORS = ("step", "chunk")
 
 
 @dataclass(frozen=True)
@@ -32,10 +32,7 @@ class ForceFlowConfig:
     # What a chunk's motion rows are relative to. "step": each row to the pose measured at its own
     # step (the dataset's data/action), so tracking lag feeds back into every command; "chunk": every
     # row to the pose measured when the chunk was predicted (built from data/target_pose), so the
-    # executed steps of a chunk are one consistent path, whatever the arm's lag; "hybrid": "chunk" for
-    # rotation and the motion across the policy frame's z axis (the tool axis at the handover, along
-    # the surface normal), "step" along it, so the offset below the measured pose states the force
-    # asked for while the path over the surface stays consistent (docs/contact_policy.md).
+    # executed steps of a chunk are one consistent path, whatever the arm's lag (docs/contact_policy.md).
     action_anchor: str = "step"
     camera_height: int = 240  # the cameras' native frame size (docs/dataset.md)
     camera_width: int = 320

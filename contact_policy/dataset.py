@@ -105,7 +105,7 @@ class DemoWindows:
         self.wrench = wrench.astype(np.float32)
         self._used = used
         self._build_index()
-        if config.action_anchor != "step":
+        if config.action_anchor == "chunk":
             target = np.asarray(arrays["data/target_pose"][:], dtype=np.float64)
             _check_finite(self.path, self.segments, {"target_pose": target})
             self._anchor = _ChunkAnchor(tcp_pose, target, action[:, 6], ref_rotation)
@@ -144,8 +144,7 @@ class DemoWindows:
     def _motion(self, ids: np.ndarray) -> np.ndarray:
         if self.config.action_anchor == "step":
             return self.motion[self.action_index[ids]]
-        hybrid = self.config.action_anchor == "hybrid"
-        return self._anchor.motion(self.sample_step[ids], self.action_index[ids], hybrid).astype(np.float32)
+        return self._anchor.motion(self.sample_step[ids], self.action_index[ids]).astype(np.float32)
 
     def batch(self, ids: np.ndarray) -> RawWindows:
         ids = np.asarray(ids)
@@ -164,8 +163,6 @@ class _ChunkAnchor:
     Row j of the window at step t is the commanded target of step t+j minus the pose measured at t:
     position difference and the rotation vector of R_target R_t^T (base frame, the convention of
     data/action), turned into the policy frame like the per-step actions, and the gripper command.
-    `hybrid` moves that base pose along the policy frame's z axis to the pose measured at step t+j,
-    as `Chunk.base_pose` does at run time.
     """
 
     def __init__(self, tcp_pose: np.ndarray, target: np.ndarray, gripper: np.ndarray, ref_rotation: np.ndarray):
@@ -174,13 +171,9 @@ class _ChunkAnchor:
         self.target_rotation = frames.quat_to_matrix(target[:, 3:])
         self.gripper, self.ref_rotation = gripper, ref_rotation
 
-    def motion(self, anchor: np.ndarray, rows: np.ndarray, hybrid: bool = False) -> np.ndarray:
+    def motion(self, anchor: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """`anchor` (B,) step indices, `rows` (B, Ha) -> (B, Ha, 7) in the policy frame."""
         dp = self.target_position[rows] - self.position[anchor][:, None]
-        if hybrid:
-            axis = self.ref_rotation[anchor][:, None, :, 2]  # (B, 1, 3)
-            drift = self.position[rows] - self.position[anchor][:, None]
-            dp = dp - axis * np.sum(drift * axis, axis=-1, keepdims=True)
         dr = frames.matrix_to_rotvec(self.target_rotation[rows] @ self.rotation_t[anchor][:, None])
         base = np.concatenate([dp, dr, self.gripper[rows][..., None]], axis=-1)
         return frames.motion_to_frame(base, self.ref_rotation[anchor][:, None])
@@ -237,7 +230,7 @@ def _open_store(path: str):
 
 def _check_arrays(root, path: str, config: ForceFlowConfig) -> dict:
     required = [*STEP_ARRAYS, "meta/episode_ends"]
-    if config.action_anchor != "step":
+    if config.action_anchor == "chunk":
         required.append("data/target_pose")
     if config.mode == "interaction":
         required.append("episode/handover_index")
@@ -249,7 +242,7 @@ def _check_arrays(root, path: str, config: ForceFlowConfig) -> dict:
     arrays = {key: root[key] for key in required}
     n = arrays["data/tcp_pose"].shape[0]
     image_shape = (config.camera_height, config.camera_width, 3)
-    step_arrays = {**STEP_ARRAYS, "data/target_pose": (7,)} if config.action_anchor != "step" else STEP_ARRAYS
+    step_arrays = {**STEP_ARRAYS, "data/target_pose": (7,)} if config.action_anchor == "chunk" else STEP_ARRAYS
     for key, tail in step_arrays.items():
         array = arrays[key]
         expected = image_shape if tail is None else tail

@@ -13,8 +13,7 @@ Every control step must reach the policy (`observe` or `predict_chunk`): the for
 H steps, not the last H calls. `actions[i]` has the layout of the dataset's `data/action`: target minus
 base position (3, m, base frame), rotation vector from base to target (3, rad, base frame), gripper
 command. The base pose is `chunk.base_pose(measured)`: with `action_anchor="step"` the pose measured at
-step i, as the expert's commands were; with `"chunk"` the pose measured when the chunk was predicted;
-with `"hybrid"` that pose, moved along the policy frame's z axis to where the arm is measured now.
+step i, as the expert's commands were; with `"chunk"` the pose measured when the chunk was predicted.
 """
 
 from __future__ import annotations
@@ -54,19 +53,10 @@ class Chunk(NamedTuple):
     # The pose (7,) every row applies to (action_anchor "chunk": the pose measured when the chunk was
     # predicted); None: row i applies to the pose measured at step i (action_anchor "step").
     anchor: np.ndarray | None = None
-    # A unit base-frame axis along which the rows apply to the pose measured at their own step
-    # (action_anchor "hybrid": the policy frame's z); None: the anchor holds along every axis.
-    axial: np.ndarray | None = None
 
     def base_pose(self, measured: np.ndarray) -> np.ndarray:
         """The pose (7,) the next row applies to, given the pose measured now."""
-        if self.anchor is None:
-            return measured
-        if self.axial is None:
-            return self.anchor
-        base = self.anchor.copy()
-        base[:3] += self.axial * float((np.asarray(measured[:3]) - self.anchor[:3]) @ self.axial)
-        return base
+        return measured if self.anchor is None else self.anchor
 
 
 @dataclass
@@ -174,9 +164,7 @@ class ForceFlowPolicy:
         self.last_normalized = normalized
         motion, force_pred = self.normalizer.unnormalize_action(normalized.astype(np.float64))
         actions = frames.motion_to_base(motion, self._reference[1])
-        anchor = None if c.action_anchor == "step" else self._last_pose
-        axial = self._reference[1][:, 2].copy() if c.action_anchor == "hybrid" else None
-        return Chunk(actions, force_pred, anchor, axial)
+        return Chunk(actions, force_pred, self._last_pose if c.action_anchor == "chunk" else None)
 
     def _image(self, image: np.ndarray, name: str) -> np.ndarray:
         expected = (self.config.camera_height, self.config.camera_width, 3)

@@ -148,8 +148,7 @@ def test_config_rejects_impossible_values():
         dataclasses.replace(tiny_config(), d_model=30, heads=4)
 
 
-@pytest.mark.parametrize("anchor", ["chunk", "hybrid"])
-def test_anchored_rows_lead_from_the_window_pose_to_each_commanded_target(tmp_path, anchor):
+def test_chunk_anchored_rows_lead_from_the_window_pose_to_each_commanded_target(tmp_path):
     import zarr
 
     path = write_store(tmp_path / "demos.zarr", episodes=2, steps=24, handover=6)
@@ -163,7 +162,7 @@ def test_anchored_rows_lead_from_the_window_pose_to_each_commanded_target(tmp_pa
     root["data/target_pose"][:] = target.astype(np.float32)
     target = np.asarray(root["data/target_pose"][:], dtype=np.float64)
 
-    windows = DemoWindows(path, tiny_config(action_anchor=anchor))
+    windows = DemoWindows(path, tiny_config(action_anchor="chunk"))
     ids = np.array([0, 7, len(windows) - 1])
     motion = windows.batch(ids).motion.numpy().astype(np.float64)
     for i, window in enumerate(ids):
@@ -172,11 +171,7 @@ def test_anchored_rows_lead_from_the_window_pose_to_each_commanded_target(tmp_pa
         reference = frames.quat_to_matrix(tcp[episode_start + 6, 3:])  # the handover frame
         base = frames.motion_to_base(motion[i], reference)
         rows = windows.action_index[window]
-        start = np.repeat(tcp[t, None, :3], len(rows), axis=0)
-        if anchor == "hybrid":  # along the frame's z axis each row starts from its own step's pose
-            axis = reference[:, 2]
-            start += np.outer((tcp[rows, :3] - tcp[t, :3]) @ axis, axis)
-        assert np.allclose(start + base[:, :3], target[rows, :3], atol=1e-5)
+        assert np.allclose(tcp[t, :3] + base[:, :3], target[rows, :3], atol=1e-5)
         turned = frames.rotvec_to_matrix(base[:, 3:6]) @ frames.quat_to_matrix(tcp[t, 3:])
         assert np.allclose(turned, frames.quat_to_matrix(target[rows, 3:]), atol=1e-5)
     # The normaliser covers every window's chunk, so every row lands in [-1, 1].

@@ -16,7 +16,6 @@ from contact_policy_stores import (  # noqa: F401  (one_thread is a fixture)
     write_store,
 )
 
-from contact_policy import frames
 from contact_policy.bench import randomize_zero_init, unit_normalizer
 from contact_policy.checkpoint import Checkpoint, export_checkpoint, load_checkpoint, load_model, save_checkpoint
 from contact_policy.config import VARIANTS, preset
@@ -264,7 +263,7 @@ def test_policy_returns_base_frame_chunks_and_keeps_history():
     randomize_zero_init(model, seed=0, std=0.2)
     policy = ForceFlowPolicy(model, unit_normalizer(), fast=False)
     rng = np.random.default_rng(0)
-    actions, forces, anchor, _ = policy.predict_chunk(observation(rng))
+    actions, forces, anchor = policy.predict_chunk(observation(rng))
     assert actions.shape == (config.action_horizon, 7) and forces.shape == (config.action_horizon, 6)
     assert anchor is None  # tiny_config anchors every row at its own step
     for _ in range(10):
@@ -335,19 +334,3 @@ def test_a_chunk_anchored_policy_applies_every_row_to_the_pose_it_predicted_from
     assert np.array_equal(chunk.anchor, seen.tcp_pose) and np.array_equal(chunk.base_pose(later), seen.tcp_pose)
     per_step = ForceFlowPolicy(ForceFlow(tiny_config()).eval(), unit_normalizer(), fast=False)
     assert np.array_equal(per_step.predict_chunk(seen).base_pose(later), later)
-
-
-def test_a_hybrid_anchored_policy_follows_the_measured_pose_only_along_the_frame_axis():
-    policy = ForceFlowPolicy(ForceFlow(tiny_config(action_anchor="hybrid")).eval(), unit_normalizer(), fast=False)
-    rng = np.random.default_rng(2)
-    seen = observation(rng)
-    policy.reset(handover_pose=seen.tcp_pose)
-    chunk = policy.predict_chunk(seen)
-    axis = frames.quat_to_matrix(seen.tcp_pose[3:])[:, 2]  # the handover frame's z, in the base frame
-    assert np.allclose(chunk.axial, axis)
-    later = seen.tcp_pose.copy()
-    later[:3] += 0.004 * axis + np.array([0.01, -0.02, 0.0])  # moved along the axis and across it
-    base = chunk.base_pose(later)
-    moved = later[:3] - seen.tcp_pose[:3]
-    assert np.allclose(base[:3] - seen.tcp_pose[:3], (moved @ axis) * axis)  # only the axial part is followed
-    assert np.array_equal(base[3:], seen.tcp_pose[3:])  # the orientation stays the anchor's

@@ -16,6 +16,7 @@ figures do not depend on the number of workers.
 from __future__ import annotations
 
 import multiprocessing
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -102,10 +103,7 @@ class SystemEvalReport:
 
     def to_json(self) -> dict:
         r = self.request
-        reasons: dict[str, int] = {}
-        for episode in self.episodes:
-            kind = reason_kind(episode["reason"])
-            reasons[kind] = reasons.get(kind, 0) + 1
+        reasons = dict(Counter(reason_kind(episode["reason"]) for episode in self.episodes))
         return {
             "task": r.task,
             "region": r.region,

@@ -23,7 +23,7 @@ from v2f.sim.tasks.base import (
     pick_colours,
     place_apart,
 )
-from v2f.sim.tasks.expert import Command, Expert, Script, hold, move, normal_force
+from v2f.sim.tasks.expert import CONTROL_DT, Command, Expert, Script, hold, move, normal_force
 
 BOTTLE_RADIUS = 0.035
 HEAD_HALF = (0.022, 0.016, 0.008)  # pump head box half-sizes
@@ -212,8 +212,9 @@ class PressExpert(Expert):
             + self.instance.physical["spring_n_per_m"] * (self.instance.physical["travel_m"])
         )
         target = contact
-        for _ in range(int(0.03 / (self.SPEED / 30.0))):  # at most 3 cm past the touch
-            target = Pose(target.position - normal * self.SPEED / 30.0, target.quaternion)
+        step = self.SPEED * CONTROL_DT
+        for _ in range(int(0.03 / step)):  # at most 3 cm past the touch
+            target = Pose(target.position - normal * step, target.quaternion)
             obs = yield Command(target)
             if normal_force(obs, normal) > bottom_force + 2.0:
                 break
