@@ -16,5 +16,5 @@ def add_compile_flag(parser) -> None:
     parser.add_argument(
         "--compile",
         action="store_true",
-        help="torch.compile the fast sampler: ~50 s once, then ~2x faster chunks; pays off only after ~500 chunks",
+        help="torch.compile the fast sampler: 40-90 s once, then ~3x faster chunks; pays off only after ~1000 chunks",
     )

@@ -8,8 +8,10 @@ The fast sampler does per chunk, once, everything that does not depend on the fl
     and B = V W_O per head (heads*To x d), the LayerNorm affine folded into A and c and the branch gate
     folded into B. Two (64 x 384) x (384 x 384) products per block become two of width heads*To.
 Then each Euler step runs one compiled graph (torch.compile with weight freezing, so the linears'
-weights are prepacked for oneDNN/AMX) with the matrix products in bf16 and the residual stream,
-LayerNorms, softmax and the Euler update in fp32. BatchNorm is folded into the convolutions.
+weights are prepacked, and max-autotune picking per linear between oneDNN and Inductor's C++ AMX GEMM
+template) with the matrix products in bf16, the self-attention in the fused SDPA kernel (which
+accumulates in fp32), and the residual stream, LayerNorms, cross-attention softmax and the Euler update
+in fp32. BatchNorm is folded into the convolutions.
 """
 
 from __future__ import annotations
@@ -136,16 +138,14 @@ class _EulerStep(nn.Module):
         b, n, _ = x.shape
         h = self.x_proj(x.to(dt)).float() + self.positions
         d = h.shape[-1]
-        scale = (d // self.heads) ** -0.5
         to = cross_a.shape[-1] // self.heads
         for i in range(len(self.qkv)):
             shift1, scale1, gate1, shift3, scale3, gate3 = mods[i]
             a = F.layer_norm(h, (d,), eps=1e-6) * (1 + scale1) + shift1
             q, k, v = self.qkv[i](a.to(dt)).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
-            # Written out rather than F.scaled_dot_product_attention: at 64 tokens the fused CPU kernel's
-            # fixed cost dominates, while these two small products and a softmax fuse into the graph.
-            weights = (q @ k.transpose(-1, -2)).float().mul_(scale).softmax(-1)
-            y = (weights.to(dt) @ v).transpose(1, 2).reshape(b, n, d)
+            # The fused kernel: written out, the two 64 x 64 bf16 products are extern calls of ~50 us
+            # fixed cost each plus copies to make q, k, v contiguous (measured 0.80x the time with SDPA).
+            y = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(b, n, d)
             h = h + gate1 * self.proj[i](y).float()
             z = F.layer_norm(h, (d,), eps=1e-6)
             scores = (z @ cross_a[i] + cross_c[i]).view(b, n, self.heads, to).softmax(-1).view(b, n, -1)
@@ -209,13 +209,23 @@ class FastSampler:
     def _compiling(self):
         """Inductor reads its config when it compiles, which happens lazily at a call: patch it around every call.
 
-        `freezing` treats the weights as constants, so oneDNN prepacks them (AMX bf16 on this CPU) and
+        `freezing` treats the weights as constants, so they are prepacked (AMX bf16 on this CPU) and
         constant subexpressions fold; `cpp_wrapper` drives the kernels of a graph from C++ instead of Python
-        (measured: 114 -> 72 ms for a 4-block DiT chunk). Both are global settings, patched only for our calls.
+        (measured: 114 -> 72 ms for a 4-block DiT chunk); `max_autotune` with the C++ GEMM template times
+        each linear against oneDNN once at compile time and keeps the faster, mostly the template's AMX
+        micro-kernels with the bias and activation fused in (0.8x the step time at 64 rows on 2 threads;
+        compiling takes ~40 s longer). All are global settings, patched only for our calls.
         """
         if not self._cpu:
             return contextlib.nullcontext()
-        return torch._inductor.config.patch(freezing=True, cpp_wrapper=True)
+        return torch._inductor.config.patch(
+            freezing=True,
+            cpp_wrapper=True,
+            max_autotune=True,
+            max_autotune_gemm_backends="CPP,ATEN",
+            autotune_num_choices_displayed=0,  # no timing tables on stderr
+            max_autotune_report_choices_stats=False,
+        )
 
     def _encode_eager(self, images: torch.Tensor) -> torch.Tensor:
         """(N, 2, 3, h, w) uint8 -> (N, sequence_dim) fp32."""

@@ -76,7 +76,7 @@ class EvalRequest:
     device: str = "cpu"
     seconds: float | None = None  # interaction time limit; default: the task's episode time
     fast: bool = True  # the restructured bf16 sampler (False: the plain fp32 one)
-    compile: bool = False  # torch.compile it: ~50 s once per process, worth it only after ~500 chunks
+    compile: bool = False  # torch.compile it: 40-90 s once per process, worth it only after ~1000 chunks
 
     @property
     def mode(self) -> str:
