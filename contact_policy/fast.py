@@ -213,7 +213,7 @@ class FastSampler:
         constant subexpressions fold; `cpp_wrapper` drives the kernels of a graph from C++ instead of Python
         (measured: 114 -> 72 ms for a 4-block DiT chunk); `max_autotune` with the C++ GEMM template times
         each linear against oneDNN once at compile time and keeps the faster, mostly the template's AMX
-        micro-kernels with the bias and activation fused in (0.8x the step time at 64 rows on 2 threads;
+        micro-kernels with the bias and activation fused in (0.75x the sampling time at 64 rows on 2 threads;
         compiling takes ~40 s longer). All are global settings, patched only for our calls.
         """
         if not self._cpu:
