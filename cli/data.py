@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 def _collect(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from v2f.collect import collect
+    from v2f.sim.collect import collect
     from v2f.sim.tasks import ExpertConfig
 
     bar = tqdm(

@@ -31,7 +31,7 @@ def _trial_bar(trials: int, description: str):
 
 def _eval_policy(args: argparse.Namespace) -> int:
     from contact_policy.policy import ForceFlowPolicy
-    from v2f.policy_eval import evaluate_policy
+    from v2f.evaluation.policy_eval import evaluate_policy
 
     bar, tick = _trial_bar(args.trials, f"eval {args.task}")
 
@@ -62,7 +62,7 @@ def _eval_system(args: argparse.Namespace) -> int:
 
     from pointing.atomic_io import write_text_atomic
     from v2f.errors import ConfigError
-    from v2f.system_eval import EvalRequest, evaluate_system, markdown_table, resolve_policy_dir
+    from v2f.evaluation.system_eval import EvalRequest, evaluate_system, markdown_table, resolve_policy_dir
 
     if args.task is None:
         raise ConfigError("v2f eval needs --task (or a subcommand: `v2f eval policy`, `v2f eval pointer`)")

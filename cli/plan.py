@@ -32,8 +32,8 @@ def _plan(args: argparse.Namespace) -> int:
     from planner import PlannerError, limit_ratios
     from v2f.geometry import Pose
     from v2f.plan_log import log_plan
-    from v2f.planner_bench import benchmark_objects
-    from v2f.planning import motion_planner
+    from v2f.evaluation.planner_bench import benchmark_objects
+    from v2f.sim.planning import motion_planner
     from v2f.sim.robot import HOME_JOINTS
 
     objects = benchmark_objects() if args.scene == "bench" else ()
@@ -71,7 +71,7 @@ def _bench(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from planner import PlannerError
-    from v2f.planner_bench import THRESHOLDS, run_planner_bench
+    from v2f.evaluation.planner_bench import THRESHOLDS, run_planner_bench
 
     bar = tqdm(total=args.n, desc="bench planner", file=sys.stderr, disable=None)
 

@@ -18,9 +18,9 @@ def _run(args: argparse.Namespace) -> int:
     from contact_policy.policy import ForceFlowPolicy
     from pointing.errors import PointingError
     from pointing.pointer import load_pointer
-    from v2f.handover import V2FConfig, V2FEpisode, task_from_instruction
+    from v2f.runtime.handover import V2FConfig, V2FEpisode, task_from_instruction
     from v2f.sim.tasks import make_task
-    from v2f.system_eval import resolve_policy_dir
+    from v2f.evaluation.system_eval import resolve_policy_dir
 
     task_name = args.task or task_from_instruction(args.instruction)
     task = make_task(task_name)

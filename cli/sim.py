@@ -13,7 +13,7 @@ if TYPE_CHECKING:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from v2f.sim.check import THRESHOLDS, run_sim_check
+    from v2f.evaluation.sim_check import THRESHOLDS, run_sim_check
 
     report = run_sim_check(progress=lambda stage: print(f"[sim check] {stage} ...", file=sys.stderr))
     figures = report.to_json()

@@ -38,7 +38,7 @@ from contact_policy.normalizer import Normalizer
 
 @dataclass(frozen=True)
 class PolicyObservation:
-    """What the policy reads at one control step (the fields of `v2f.robot.Observation` it needs)."""
+    """What the policy reads at one control step (the fields of `v2f.runtime.robot.Observation` it needs)."""
 
     rgb_fixed: np.ndarray  # (240, 320, 3) uint8, fixed (global) camera
     rgb_wrist: np.ndarray  # (240, 320, 3) uint8, wrist camera

@@ -32,7 +32,7 @@ def _rate(report: dict | None) -> str:
 
 def main() -> int:
     from v2f.errors import ConfigError
-    from v2f.system_eval import EvalRequest, evaluate_system
+    from v2f.evaluation.system_eval import EvalRequest, evaluate_system
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", nargs="+", default=["press", "plug", "clean_whiteboard"])

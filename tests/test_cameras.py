@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pointing.deprojection import DeprojectionError, deproject_pixel, pixel_depth, project_points
-from v2f.sim.check import CHECK_OBJECTS, check_deprojection
+from v2f.evaluation.sim_check import CHECK_OBJECTS, check_deprojection
 from v2f.sim.model import L515_320x240, WorldConfig
 from v2f.sim.robot import SimConfig, SimRobot
 

@@ -5,7 +5,7 @@ import pytest
 
 from v2f.errors import CommandError, ConfigError
 from v2f.geometry import Pose
-from v2f.sim.check import check_press
+from v2f.evaluation.sim_check import check_press
 from v2f.sim.model import TOOLS, WorldConfig
 from v2f.sim.robot import HOME_JOINTS, SimConfig, SimRobot
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from cli.main import main
-from v2f.planner_bench import robot_scene_contacts, run_planner_bench
-from v2f.planning import scene_obstacles
+from v2f.evaluation.planner_bench import robot_scene_contacts, run_planner_bench
+from v2f.sim.planning import scene_obstacles
 from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS
 from v2f.sim.model import SceneObject, WorldConfig
 from v2f.sim.robot import HOME_JOINTS, SimConfig, SimRobot

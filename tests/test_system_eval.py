@@ -12,7 +12,7 @@ from contact_policy.checkpoint import Checkpoint, save_checkpoint
 from contact_policy.model import ForceFlow
 from contact_policy.normalizer import MinMax, Normalizer
 from v2f.errors import ConfigError
-from v2f.system_eval import EvalRequest, evaluate_system, markdown_table, reason_kind
+from v2f.evaluation.system_eval import EvalRequest, evaluate_system, markdown_table, reason_kind
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

@@ -14,7 +14,7 @@ if importlib.util.find_spec("triton") is not None:
     import triton  # noqa: F401
 
 from v2f.geometry import MUJOCO_TO_OPENCV_CAMERA
-from v2f.robot import CameraInfo
+from v2f.runtime.robot import CameraInfo
 
 
 def camera_intrinsics(model: mujoco.MjModel, camera_id: int, width: int, height: int) -> np.ndarray:

@@ -10,7 +10,7 @@ import numpy as np
 from pointing.deprojection import project_points
 from v2f.errors import CommandError
 from v2f.geometry import rotation_error
-from v2f.robot import Observation
+from v2f.runtime.robot import Observation
 from v2f.sim.robot import SimConfig, SimRobot
 from v2f.sim.tasks import Task, TaskInstance
 from v2f.sim.tasks.expert import Command

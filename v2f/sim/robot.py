@@ -10,7 +10,7 @@ import numpy as np
 
 from v2f.errors import CommandError, ConfigError
 from v2f.geometry import Pose, quat_from_matrix
-from v2f.robot import Observation
+from v2f.runtime.robot import Observation
 from v2f.sim.cameras import CameraRig
 from v2f.sim.control import ArmController, ImpedanceGains, JointGains
 from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS, FTSensor, WrenchNoise
@@ -43,7 +43,7 @@ class SimConfig:
 
 
 class SimRobot:
-    """Implements `v2f.robot.Robot` on MuJoCo. Not thread-safe; one per process or worker."""
+    """Implements `v2f.runtime.robot.Robot` on MuJoCo. Not thread-safe; one per process or worker."""
 
     def __init__(self, config: SimConfig | None = None) -> None:
         self.config = config = config or SimConfig()

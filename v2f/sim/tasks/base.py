@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from v2f.errors import ConfigError
+from v2f.runtime.task import TaskSpec
 from v2f.sim.model import SceneObject, WorldConfig
 
 Region = Literal["train", "ood"]
@@ -134,6 +135,19 @@ class Task(ABC):
     def approach_gripper(self) -> float:
         """Gripper closure (0 open .. 1 closed) the tool holds from the start, as the expert does."""
         return 0.0
+
+    @property
+    def spec(self) -> TaskSpec:
+        """What the runtime (the V2F handover) needs of this task."""
+        return TaskSpec(
+            self.name,
+            self.tool,
+            self.force_limit_n,
+            self.force_statistic,
+            self.episode_seconds,
+            self.approach_gripper,
+            self.flat_top_yaw_offset_rad,
+        )
 
     def sample(self, seed: int, region: str = "train", variant: str = "seen") -> TaskInstance:
         if region not in REGIONS:

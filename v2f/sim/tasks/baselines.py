@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from v2f.geometry import Pose
-from v2f.robot import Observation
+from v2f.runtime.robot import Observation
 from v2f.sim.tasks.base import TaskInstance
 from v2f.sim.tasks.expert import Expert, ExpertConfig, Script, hold, move
 

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 
 from v2f.geometry import Pose, quat_from_matrix
-from v2f.robot import Observation
+from v2f.runtime.robot import Observation
 from v2f.sim.model import SceneObject
 from v2f.sim.tasks.base import (
     COLOURS,

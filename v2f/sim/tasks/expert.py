@@ -14,16 +14,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from v2f.geometry import Pose, quat_from_matrix
-from v2f.robot import Observation
+from v2f.geometry import Pose, tool_orientation
+from v2f.runtime.robot import Command, Observation
 from v2f.sim.tasks.base import TaskInstance
-
-
-@dataclass(frozen=True)
-class Command:
-    target: Pose  # tcp target, base frame
-    gripper: float = 0.0  # 0 open .. 1 closed
-
 
 Script = Generator[Command, Observation, None]
 
@@ -38,18 +31,6 @@ class ExpertConfig:
     standoff_m: float = 0.035  # pre-contact distance above the keypoint along the normal
     transit_speed_m_s: float = 0.25
     approach_speed_m_s: float = 0.12
-
-
-def tool_orientation(normal: np.ndarray, yaw: float) -> np.ndarray:
-    """Quaternion of a tcp whose z axis points into the surface (along -normal) and whose x axis is
-    turned by `yaw` counter-clockwise about the normal (for an upward normal: the world yaw)."""
-    n = np.asarray(normal, float) / np.linalg.norm(normal)
-    z = -n
-    reference = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = reference - z * (reference @ z)
-    x /= np.linalg.norm(x)
-    x = np.cos(yaw) * x + np.sin(yaw) * np.cross(n, x)
-    return quat_from_matrix(np.stack([x, np.cross(z, x), z], axis=1))
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:

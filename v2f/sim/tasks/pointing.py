@@ -12,7 +12,7 @@ import numpy as np
 from pointing.deprojection import project_points
 from pointing.evaluation import PointingSample
 from pointing.records import Pixel, PointRecord, Source, relative_image_path, save_rgb, write_records
-from v2f.robot import Observation
+from v2f.runtime.robot import Observation
 from v2f.sim.robot import SimConfig, SimRobot
 from v2f.sim.tasks import REGION_NAMES, TASK_NAMES, make_task
 from v2f.sim.tasks.base import REGIONS, Distractor, Task, TaskInstance

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 
 from v2f.geometry import Pose
-from v2f.robot import Observation
+from v2f.runtime.robot import Observation
 from v2f.sim.model import SCENE_CONAFFINITY, SCENE_CONTYPE, SceneObject
 from v2f.sim.tasks.base import (
     COLOURS,

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from v2f.geometry import Pose
-from v2f.robot import Observation
+from v2f.runtime.robot import Observation
 from v2f.sim.episode import EpisodeRecord, run_episode
 from v2f.sim.robot import SimConfig
 from v2f.sim.tasks import make_expert, make_task

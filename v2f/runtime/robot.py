@@ -1,18 +1,21 @@
 """The robot interface that the simulator and real hardware both implement.
 
-Everything above this protocol (experts, the handover, policies, evaluation) talks to a `Robot`
-and never to MuJoCo or a vendor SDK, so swapping the simulated xArm6 for the real one changes
-one constructor call.
+Everything in `v2f.runtime` (the control loop, the handover, the policy adapter) talks to a
+`Robot` and never to MuJoCo or a vendor SDK, so swapping the simulated xArm6 for the real one
+changes one constructor call. `tests/robot_contract.py` states what an implementation must do.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
 from v2f.geometry import Pose
+
+if TYPE_CHECKING:
+    from planner import RobotModel
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,20 @@ class Observation:
     wrist_camera: CameraInfo
 
 
+@dataclass(frozen=True)
+class Command:
+    """What a controller asks of the robot for one control period: a tcp pose (Cartesian control)
+    or joint positions (joint control, e.g. a planned trajectory), and the gripper."""
+
+    target: Pose | None = None  # tcp target, base frame
+    gripper: float = 0.0  # 0 open .. 1 closed
+    joints: np.ndarray | None = None  # (6,) rad; when set, used instead of `target`
+
+    def __post_init__(self) -> None:
+        if (self.target is None) == (self.joints is None):
+            raise ValueError("a Command needs exactly one of target (a tcp pose) or joints")
+
+
 @runtime_checkable
 class Robot(Protocol):
     """A 6-DoF arm with a wrist F/T sensor, a tool, a fixed RGB-D camera and a wrist camera."""
@@ -82,4 +99,8 @@ class Robot(Protocol):
 
     def step(self) -> None:
         """Advance one control period (1 / control_hz seconds)."""
+        ...
+
+    def kinematic_model(self) -> RobotModel:
+        """The arm with its mounted tool as the planner sees it: kinematics, limits, collision geometry."""
         ...

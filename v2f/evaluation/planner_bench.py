@@ -38,7 +38,7 @@ from planner import (
     limit_ratios,
     solve_ik,
 )
-from v2f.planning import motion_planner
+from v2f.sim.planning import motion_planner
 from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS
 from v2f.sim.model import SceneObject, WorldConfig
 from v2f.sim.robot import SimConfig, SimRobot

@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from v2f.errors import ConfigError
-from v2f.robot import Observation
+from v2f.runtime.robot import Observation
 from v2f.sim.episode import run_episode
 from v2f.sim.robot import SimConfig
 from v2f.sim.tasks import make_task
 from v2f.sim.tasks.expert import Expert, Script
 
-MODELS = Path(__file__).resolve().parent.parent / "models"
+MODELS = Path(__file__).resolve().parents[2] / "models"
 
 
 def default_policy_dir(task: str, mode: str = "interaction") -> Path:
@@ -58,7 +58,7 @@ class PolicyFromHome(Expert):
         self.handover_step = 0
 
     def script(self, obs: Observation) -> Script:
-        from v2f.policy_eval import policy_chunks
+        from v2f.evaluation.policy_eval import policy_chunks
 
         self.policy.reset()
         yield from policy_chunks(self.policy, obs)
@@ -165,8 +165,8 @@ def _load(request: EvalRequest) -> None:
 
 def run_trial(request: EvalRequest, seed: int) -> dict:
     """One seeded episode of the requested arm and the expert on the same scene."""
-    from v2f.handover import V2FConfig, V2FEpisode
-    from v2f.policy_eval import expert_force_statistic
+    from v2f.runtime.handover import V2FConfig, V2FEpisode
+    from v2f.evaluation.policy_eval import expert_force_statistic
 
     _load(request)
     task = make_task(request.task)

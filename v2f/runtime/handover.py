@@ -23,10 +23,10 @@ from pointing.deprojection import deproject_waypoint, flat_top
 from pointing.errors import PointingError
 from v2f.errors import CommandError, ConfigError
 from v2f.geometry import Pose, rotation_error
-from v2f.planning import motion_planner
-from v2f.policy_eval import chunk_command, to_policy_observation
-from v2f.recording import EpisodeRecorder
-from v2f.robot import Observation
+from v2f.sim.planning import motion_planner
+from v2f.evaluation.policy_eval import chunk_command, to_policy_observation
+from v2f.runtime.recording import EpisodeRecorder
+from v2f.runtime.robot import Observation
 from v2f.sim.episode import TIMEOUT_REASON, force_statistic
 from v2f.sim.model import SceneObject
 from v2f.sim.robot import SimConfig, SimRobot

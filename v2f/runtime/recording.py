@@ -14,7 +14,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from pointing.deprojection import depth_to_points
-from v2f.robot import Observation
+from v2f.runtime.robot import Observation
 
 FORCE_AXES = ("fx", "fy", "fz")
 ENTITIES = (
