@@ -74,6 +74,7 @@ def _eval_system(args: argparse.Namespace) -> int:
         use_v2f=not args.no_v2f,
         policy=args.policy,
         pointer=args.pointer,
+        scene=args.scene,
         device=args.device,
         seconds=args.seconds,
         compile=args.compile,
@@ -83,7 +84,8 @@ def _eval_system(args: argparse.Namespace) -> int:
     report = evaluate_system(request, workers=args.workers, on_trial=tick)
     bar.close()
     figures = report.to_json()
-    out = Path(args.out or f"runs/eval/{args.task}_{args.region}_{request.arm}.json")
+    suffix = f"_{request.scene}" if request.use_v2f and request.scene != "perceived" else ""
+    out = Path(args.out or f"runs/eval/{args.task}_{args.region}_{request.arm}{suffix}.json")
     write_text_atomic(out, json.dumps(figures, indent=1))
     write_text_atomic(out.with_suffix(".md"), markdown_table([figures]))
     if args.json:
@@ -108,6 +110,12 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     system.add_argument("--no-v2f", action="store_true", help="the policy alone from the home pose (--mode full)")
     system.add_argument("--policy", default=None, help="checkpoint folder; default: models/policies/TASK[_full]")
     system.add_argument("--pointer", default=None, help="keypoint-head folder or 'oracle'; default: the shipped head")
+    system.add_argument(
+        "--scene",
+        default="perceived",
+        choices=("perceived", "oracle"),
+        help="the planner's obstacles: perceived from depth (default) or the simulator's exact geometry",
+    )
     system.add_argument("--seconds", type=float, default=None, help="interaction time limit (default: the task's)")
     system.add_argument("--workers", type=int, default=1, help="parallel worker processes, one torch thread each")
     system.add_argument("--out", default=None, help="JSON path (default runs/eval/TASK_REGION_ARM.json; .md beside)")

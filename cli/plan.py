@@ -30,9 +30,9 @@ def _plan(args: argparse.Namespace) -> int:
     import numpy as np
 
     from planner import PlannerError, limit_ratios
+    from v2f.evaluation.planner_bench import benchmark_objects
     from v2f.geometry import Pose
     from v2f.plan_log import log_plan
-    from v2f.evaluation.planner_bench import benchmark_objects
     from v2f.sim.planning import motion_planner
     from v2f.sim.robot import HOME_JOINTS
 

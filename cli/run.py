@@ -18,15 +18,18 @@ def _run(args: argparse.Namespace) -> int:
     from contact_policy.policy import ForceFlowPolicy
     from pointing.errors import PointingError
     from pointing.pointer import load_pointer
-    from v2f.runtime.handover import V2FConfig, V2FEpisode, task_from_instruction
-    from v2f.sim.tasks import make_task
     from v2f.evaluation.system_eval import resolve_policy_dir
+    from v2f.runtime.handover import V2FConfig, task_from_instruction
+    from v2f.sim.episode import run_v2f
+    from v2f.sim.tasks import make_task
 
     task_name = args.task or task_from_instruction(args.instruction)
     task = make_task(task_name)
     instance = task.sample(args.seed, args.region)
     try:
-        pointer = None if args.pointer == "oracle" else load_pointer(args.pointer_backend, args.pointer, url=args.url)
+        pointer = (
+            "oracle" if args.pointer == "oracle" else load_pointer(args.pointer_backend, args.pointer, url=args.url)
+        )
         policy = ForceFlowPolicy.from_checkpoint(
             resolve_policy_dir(task_name, args.policy, "interaction"), device=args.device, compile=args.compile
         )
@@ -35,7 +38,7 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     rrd = Path(args.rrd or f"runs/{task_name}_{args.region}_{args.seed}.rrd")
     print(f"[v2f run] {task_name} ({args.region}, seed {args.seed}): {args.instruction!r}", file=sys.stderr)
-    result = V2FEpisode(task, instance, pointer, policy, V2FConfig(), rrd=rrd, seed=args.seed).run(args.instruction)
+    result = run_v2f(task, instance, pointer, policy, args.scene, V2FConfig(), rrd=rrd, instruction=args.instruction)
     figures = result.to_json()
     if args.json:
         print_json(figures)
@@ -44,6 +47,7 @@ def _run(args: argparse.Namespace) -> int:
         "reason",
         "pixel",
         "waypoint",
+        "scene",
         "planning_ms",
         "stage_seconds",
         "peak_force_n",
@@ -74,6 +78,13 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     )
     run.add_argument("--pointer-backend", default="keypoint", choices=("keypoint", "hf", "http"))
     run.add_argument("--url", default=None, help="OpenAI-compatible server for --pointer-backend http")
+    run.add_argument(
+        "--scene",
+        default="perceived",
+        choices=("perceived", "oracle"),
+        help="the planner's obstacles: perceived from the fixed camera's depth (default), or the simulator's exact "
+        "geometry (an upper bound)",
+    )
     run.add_argument("--policy", default=None, help="contact-policy checkpoint folder; default: models/policies/TASK")
     run.add_argument("--device", default="cpu")
     add_compile_flag(run)

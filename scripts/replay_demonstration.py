@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from contact_policy import frames
 from v2f.dataset.store import DemoReader
 from v2f.geometry import Pose, quat_from_matrix
-from v2f.evaluation.policy_eval import command_from_action
+from v2f.runtime.policy import command_from_action
 from v2f.sim.episode import run_episode
 from v2f.sim.robot import SimConfig
 from v2f.sim.tasks import make_task

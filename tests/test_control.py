@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from v2f.errors import CommandError, ConfigError
-from v2f.geometry import Pose
 from v2f.evaluation.sim_check import check_press
+from v2f.geometry import Pose
 from v2f.sim.model import TOOLS, WorldConfig
 from v2f.sim.robot import HOME_JOINTS, SimConfig, SimRobot
 
@@ -41,15 +41,15 @@ def test_joint_control_tracks_and_torques_stay_within_effort(quiet_robot):
 
 def test_gripper_opens_and_closes():
     robot = SimRobot(SimConfig(world=WorldConfig(tool="gripper"), render=False))
-    assert robot.observe_state().gripper < 0.05
+    assert robot.observe().gripper < 0.05
     robot.command_gripper(1.0)
     for _ in range(30):
         robot.step()
-    assert robot.observe_state().gripper > 0.95
+    assert robot.observe().gripper > 0.95
     robot.command_gripper(0.0)
     for _ in range(30):
         robot.step()
-    assert robot.observe_state().gripper < 0.05
+    assert robot.observe().gripper < 0.05
     robot.close()
 
 
@@ -91,5 +91,5 @@ def test_reset_with_a_seed_is_reproducible():
     for robot in (a, b):
         for _ in range(10):
             robot.step()
-    np.testing.assert_array_equal(a.observe_state().wrench_tcp, b.observe_state().wrench_tcp)
+    np.testing.assert_array_equal(a.observe().wrench_tcp, b.observe().wrench_tcp)
     assert not np.array_equal(a.reset(seed=8).joints, first.joints)

@@ -9,9 +9,9 @@ import pytest
 import zarr
 
 from cli.main import main
-from v2f.sim.collect import collect
 from v2f.dataset.forceflow import import_forceflow
 from v2f.dataset.store import DATA_ARRAYS, DatasetError, DemoReader, DemoWriter, repair_store, validate_store
+from v2f.sim.collect import collect
 
 
 @pytest.fixture(scope="module")

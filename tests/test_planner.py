@@ -23,8 +23,8 @@ from planner import (
     solve_ik,
 )
 from planner.mjcf import flattened_mjcf
-from v2f.sim.planning import motion_planner, robot_model, scene_obstacles, xarm6_limits
 from v2f.sim.model import ARM_JOINTS, TCP_SITE, TOOLS, SceneObject, WorldConfig, build_robot_spec, build_world_spec
+from v2f.sim.planning import motion_planner, robot_model, scene_obstacles, xarm6_limits
 from v2f.sim.published_kinematics import LOWER, UPPER
 from v2f.sim.robot import HOME_JOINTS
 

@@ -7,9 +7,9 @@ import pytest
 
 from cli.main import main
 from v2f.evaluation.planner_bench import robot_scene_contacts, run_planner_bench
-from v2f.sim.planning import scene_obstacles
 from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS
 from v2f.sim.model import SceneObject, WorldConfig
+from v2f.sim.planning import scene_obstacles
 from v2f.sim.robot import HOME_JOINTS, SimConfig, SimRobot
 
 BENCH_KEYS = {"n", "success_rate", "median_ms", "p95_ms", "mean_duration_s", "max_limit_ratio", "unintended_contacts"}

@@ -10,6 +10,7 @@ from pointing.errors import NoPointError
 from pointing.records import Pixel
 from v2f.errors import ConfigError
 from v2f.runtime.handover import V2FConfig, V2FEpisode, task_from_instruction
+from v2f.sim.episode import run_v2f
 from v2f.sim.tasks import make_task
 
 
@@ -73,7 +74,7 @@ def test_force_guard_stops_retreats_and_the_recording_is_complete(tmp_path):
     instance = task.sample(0)
     policy = PushDown()
     rrd = tmp_path / "guard.rrd"
-    result = V2FEpisode(task, instance, None, policy, V2FConfig(interaction_timeout_s=4), rrd=rrd).run()
+    result = run_v2f(task, instance, "oracle", policy, config=V2FConfig(interaction_timeout_s=4), rrd=rrd)
     assert not result.success and result.reason.startswith("force limit"), result.reason
     assert policy.resets == 1 and result.planning_ms is not None
     assert set(result.stage_seconds) == {"approach", "handover", "interaction"}
@@ -108,7 +109,7 @@ class ReachOut(PushDown):
 def test_a_policy_command_out_of_reach_ends_the_episode_with_the_reason(tmp_path):
     task = make_task("press")
     rrd = tmp_path / "reach.rrd"
-    result = V2FEpisode(task, task.sample(0), None, ReachOut(), V2FConfig(interaction_timeout_s=2), rrd=rrd).run()
+    result = run_v2f(task, task.sample(0), "oracle", ReachOut(), config=V2FConfig(interaction_timeout_s=2), rrd=rrd)
     assert not result.success and result.reason.startswith("policy command rejected: pose target"), result.reason
     assert "beyond the arm's reach" in result.reason and "interaction" in result.stage_seconds
     subprocess.run(["rerun", "rrd", "verify", str(rrd)], check=True, capture_output=True)
@@ -119,7 +120,7 @@ def test_a_policy_command_out_of_reach_ends_the_episode_with_the_reason(tmp_path
 def test_pointing_and_planning_failures_end_cleanly(tmp_path, pointer, reason):
     task = make_task("press")
     rrd = tmp_path / "fail.rrd"
-    result = V2FEpisode(task, task.sample(1), pointer, PushDown(), rrd=rrd).run("press the bottle")
+    result = run_v2f(task, task.sample(1), pointer, PushDown(), rrd=rrd, instruction="press the bottle")
     assert not result.success and result.reason.startswith(reason), result.reason
     subprocess.run(["rerun", "rrd", "verify", str(rrd)], check=True, capture_output=True)
     assert "/stages" in _entities(rrd)
@@ -136,14 +137,13 @@ class Hold(PushDown):
 
 
 def test_a_socket_is_approached_turned_like_it_and_above_its_rim_not_its_cavity_floor():
-    from v2f.geometry import Pose, rotation_error
-    from v2f.sim.tasks.expert import tool_orientation
+    from v2f.geometry import Pose, rotation_error, tool_orientation
 
     task = make_task("plug")
     instance = task.sample(4, "ood")
     assert abs(instance.tool_yaw) > np.deg2rad(3)  # a turned socket, or the test shows nothing
     policy = Hold()
-    result = V2FEpisode(task, instance, None, policy, V2FConfig(interaction_timeout_s=0.2)).run()
+    result = run_v2f(task, instance, "oracle", policy, config=V2FConfig(interaction_timeout_s=0.2))
     assert result.stage_seconds.keys() >= {"approach", "handover"}, result.reason
     assert abs(np.degrees(result.approach_yaw_rad - instance.tool_yaw)) < 3.0
     pose = Pose(policy.handover_pose[:3], policy.handover_pose[3:])  # position, quaternion (w, x, y, z)

@@ -38,9 +38,9 @@ from planner import (
     limit_ratios,
     solve_ik,
 )
-from v2f.sim.planning import motion_planner
 from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS
 from v2f.sim.model import SceneObject, WorldConfig
+from v2f.sim.planning import motion_planner
 from v2f.sim.robot import SimConfig, SimRobot
 
 STANDOFF_M = (0.02, 0.06)  # tcp height above an object's top, for object approaches

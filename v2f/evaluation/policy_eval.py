@@ -13,38 +13,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from v2f.geometry import Pose
-from v2f.runtime.robot import Observation
+from v2f.runtime.policy import PolicyController
+from v2f.runtime.robot import Command, Observation
 from v2f.sim.episode import EpisodeRecord, run_episode
 from v2f.sim.robot import SimConfig
 from v2f.sim.tasks import make_expert, make_task
-from v2f.sim.tasks.expert import Command, Expert, Script
-
-
-def to_policy_observation(obs: Observation):
-    from contact_policy.policy import PolicyObservation
-
-    return PolicyObservation(
-        rgb_fixed=obs.rgb_fixed,
-        rgb_wrist=obs.rgb_wrist,
-        tcp_pose=obs.tcp_pose.as_vector(),
-        gripper=obs.gripper,
-        wrench=obs.wrench_tcp,
-    )
-
-
-def command_from_action(base: Pose, action: np.ndarray) -> Command:
-    """One row of `data/action` (position delta, rotation-vector delta, gripper) applied to `base`: a target."""
-    import mujoco
-
-    rotation = np.empty(4)
-    angle = float(np.linalg.norm(action[3:6]))
-    axis = action[3:6] / angle if angle > 1e-12 else np.array([1.0, 0.0, 0.0])
-    mujoco.mju_axisAngle2Quat(rotation, axis, angle)
-    target_quat = np.empty(4)
-    mujoco.mju_mulQuat(target_quat, rotation, base.quaternion)
-    target = Pose(base.position + action[:3], target_quat / np.linalg.norm(target_quat))
-    return Command(target, float(np.clip(action[6], 0.0, 1.0)))
+from v2f.sim.tasks.expert import Expert, Script
 
 
 class PolicyAfterHandover(Expert):
@@ -64,22 +38,30 @@ class PolicyAfterHandover(Expert):
 
 
 def policy_chunks(policy, obs: Observation, on_predicted_force: Callable[[np.ndarray], None] | None = None) -> Script:
-    """The policy closed loop, forever: predict a chunk, execute its first `action_execute` steps, repeat."""
-    execute = policy.config.action_execute
+    """The runtime's `PolicyController` as an expert script step source, forever."""
+    controller = PolicyController(policy)
     while True:
-        chunk = policy.predict_chunk(to_policy_observation(obs))
-        for k in range(execute):
-            if k:
-                policy.observe(to_policy_observation(obs))
-            if on_predicted_force is not None and chunk.forces is not None:
-                on_predicted_force(chunk.forces[k])
-            obs = yield chunk_command(chunk, k, obs)
+        command = controller.act(obs)
+        if on_predicted_force is not None and controller.last_predicted_force is not None:
+            on_predicted_force(controller.last_predicted_force)
+        obs = yield command
 
 
-def chunk_command(chunk, k: int, obs: Observation) -> Command:
-    """Row k of a policy chunk as a command, applied to the pose the chunk's rows are relative to."""
-    base = chunk.base_pose(obs.tcp_pose.as_vector())
-    return command_from_action(Pose(base[:3], base[3:]), chunk.actions[k])
+def trial_record(
+    seed: int, success: bool, reason: str, statistic: float, reference: float, summary: dict[str, float], **extra
+) -> dict:
+    """One trial of `v2f eval` or `v2f eval policy` as JSON: its outcome and the force-fidelity cost
+    (|the trial's force statistic - the scripted expert's on the same scene|)."""
+    return {
+        "seed": seed,
+        "success": bool(success),
+        "reason": reason,
+        "force_statistic_n": float(statistic),
+        "expert_force_statistic_n": float(reference),
+        "force_cost_n": abs(float(statistic) - float(reference)),
+        "summary": summary,
+        **extra,
+    }
 
 
 def expert_force_statistic(task, instance, seed: int) -> float:
@@ -134,19 +116,12 @@ def evaluate_policy(
             task, instance, controller, SimConfig(), record=False, stop_on_success=True
         )
         reference = expert_force_statistic(task, instance, seed + k)
-        cost = abs(episode.force_statistic - reference)
+        trial = trial_record(
+            seed + k, episode.success, episode.reason, episode.force_statistic, reference, episode.summary
+        )
         report.trials += 1
         report.successes += int(episode.success)
-        report.force_costs.append(cost)
-        trial = {
-            "seed": seed + k,
-            "success": bool(episode.success),
-            "reason": episode.reason,
-            "force_statistic_n": episode.force_statistic,
-            "expert_force_statistic_n": reference,
-            "force_cost_n": cost,
-            "summary": episode.summary,
-        }
+        report.force_costs.append(trial["force_cost_n"])
         report.episodes.append(trial)
         on_trial(trial)
     return report
@@ -155,9 +130,8 @@ def evaluate_policy(
 __all__ = [
     "PolicyAfterHandover",
     "PolicyEvalReport",
-    "chunk_command",
-    "command_from_action",
     "evaluate_policy",
     "expert_force_statistic",
     "policy_chunks",
+    "trial_record",
 ]

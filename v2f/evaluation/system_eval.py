@@ -25,7 +25,7 @@ import numpy as np
 
 from v2f.errors import ConfigError
 from v2f.runtime.robot import Observation
-from v2f.sim.episode import run_episode
+from v2f.sim.episode import SCENE_MODELS, run_episode
 from v2f.sim.robot import SimConfig
 from v2f.sim.tasks import make_task
 from v2f.sim.tasks.expert import Expert, Script
@@ -73,6 +73,7 @@ class EvalRequest:
     use_v2f: bool = True
     policy: str | None = None  # checkpoint folder; default: the shipped one for the arm
     pointer: str | None = None  # keypoint-head folder, or "oracle"; default: the shipped head
+    scene: str = "perceived"  # the planner's obstacles: from the fixed camera's depth, or "oracle" (exact)
     device: str = "cpu"
     seconds: float | None = None  # interaction time limit; default: the task's episode time
     fast: bool = True  # the restructured bf16 sampler (False: the plain fp32 one)
@@ -108,7 +109,10 @@ class SystemEvalReport:
             "task": r.task,
             "region": r.region,
             "arm": r.arm,
+            "scene": r.scene if r.use_v2f else None,
+            "pointer": (r.pointer or "keypoint head") if r.use_v2f else None,
             "success_rate": self.success_rate,
+            "success_interval_95": wilson_interval(sum(e["success"] for e in self.episodes), len(self.episodes)),
             "force_cost_n": self.force_cost_n,
             "trials": len(self.episodes),
             "seed": r.seed,
@@ -123,13 +127,27 @@ def reason_kind(reason: str) -> str:
     return reason.split(":", 1)[0].strip()
 
 
+def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (95 % by default): honest at 0 % and 100 % too."""
+    if trials <= 0:
+        return (0.0, 1.0)
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * np.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    return (float(max(0.0, centre - half)), float(min(1.0, centre + half)))
+
+
 def markdown_table(reports: list[dict]) -> str:
-    """One row per report (`to_json()` objects): task, region, arm, success rate, force cost."""
-    lines = ["| task | region | arm | success | force cost (N) | trials |", "|---|---|---|---|---|---|"]
+    """One row per report (`to_json()` objects): task, region, arm, scene, success with its interval, force cost."""
+    lines = [
+        "| task | region | arm | scene | success | 95 % interval | force cost (N) | trials |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in reports:
+        low, high = r.get("success_interval_95") or wilson_interval(round(r["success_rate"] * r["trials"]), r["trials"])
         lines.append(
-            f"| {r['task']} | {r['region']} | {r['arm']} | {100 * r['success_rate']:.0f} % "
-            f"| {r['force_cost_n']:.2f} | {r['trials']} |"
+            f"| {r['task']} | {r['region']} | {r['arm']} | {r.get('scene') or '-'} | {100 * r['success_rate']:.0f} % "
+            f"| {100 * low:.0f}-{100 * high:.0f} % | {r['force_cost_n']:.2f} | {r['trials']} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -155,7 +173,7 @@ def _load(request: EvalRequest) -> None:
             f"the {request.arm} arm needs a policy trained with --mode {mode}; this one was trained in "
             f"{policy.config.mode!r} mode"
         )
-    pointer = None
+    pointer = request.pointer  # "oracle" is made per scene, in the trial
     if request.use_v2f and request.pointer != "oracle":
         from pointing.pointer import load_pointer
 
@@ -165,8 +183,9 @@ def _load(request: EvalRequest) -> None:
 
 def run_trial(request: EvalRequest, seed: int) -> dict:
     """One seeded episode of the requested arm and the expert on the same scene."""
-    from v2f.runtime.handover import V2FConfig, V2FEpisode
-    from v2f.evaluation.policy_eval import expert_force_statistic
+    from v2f.evaluation.policy_eval import expert_force_statistic, trial_record
+    from v2f.runtime.handover import V2FConfig
+    from v2f.sim.episode import run_v2f
 
     _load(request)
     task = make_task(request.task)
@@ -174,7 +193,7 @@ def run_trial(request: EvalRequest, seed: int) -> dict:
     policy = _WORKER["policy"]
     if request.use_v2f:
         config = V2FConfig(interaction_timeout_s=request.seconds)
-        result = V2FEpisode(task, instance, _WORKER["pointer"], policy, config, seed=seed).run()
+        result = run_v2f(task, instance, _WORKER["pointer"], policy, request.scene, config, seed=seed)
         success, reason, statistic = result.success, result.reason, result.force_statistic_n
         summary = result.task_summary
     else:
@@ -185,15 +204,7 @@ def run_trial(request: EvalRequest, seed: int) -> dict:
         success, statistic, summary = episode.success, episode.force_statistic, episode.summary
         reason = episode.reason
     reference = expert_force_statistic(task, instance, seed)
-    return {
-        "seed": seed,
-        "success": bool(success),
-        "reason": reason,
-        "force_statistic_n": float(statistic),
-        "expert_force_statistic_n": reference,
-        "force_cost_n": abs(float(statistic) - reference),
-        "summary": summary,
-    }
+    return trial_record(seed, success, reason, statistic, reference, summary)
 
 
 def _worker_init() -> None:
@@ -224,6 +235,8 @@ def evaluate_system(
     """Run the request's seeded trials (in `workers` processes) and collect them in seed order."""
     if request.trials < 1:
         raise ConfigError(f"--trials must be >= 1, got {request.trials}")
+    if request.scene not in SCENE_MODELS:
+        raise ConfigError(f"unknown scene model {request.scene!r}; use one of {', '.join(SCENE_MODELS)}")
     report = SystemEvalReport(request)
     for trial in _trials(request, workers):
         report.episodes.append(trial)
@@ -240,4 +253,5 @@ __all__ = [
     "markdown_table",
     "resolve_policy_dir",
     "run_trial",
+    "wilson_interval",
 ]

@@ -2,11 +2,15 @@
 
 Stages: Approach (the pointer finds the contact keypoint in the fixed camera image, the pixel is
 deprojected to a base-frame waypoint and surface normal, the planner brings the tool to a standoff
-pose along the normal) -> Handover (strictly positional: pose error under thresholds and speed
-near zero; the F/T sensor is re-tared and the handover frame fixed) -> Interaction (the contact
-policy closed loop in that frame, 32 of every 64 predicted steps executed) -> Done or Failed,
-with the reason. A force guard stops and retreats within one control step when the measured
-force exceeds the task's limit; a watchdog compares predicted and measured force.
+pose along the normal among the obstacles the scene model gives) -> Handover (strictly
+positional: pose error under thresholds and speed near zero; the F/T sensor is re-tared and the
+handover frame fixed) -> Interaction (the contact policy closed loop in that frame) -> Done or
+Failed, with the reason. Every stage runs through the one `ControlLoop`; a force guard stops and
+retreats within one control step when the measured force exceeds the task's limit; a watchdog
+compares predicted and measured force.
+
+`V2FEpisode` talks to a `Robot` only: what only a simulator knows (the success judge, the exact
+scene, the ground-truth pointer) comes in through its arguments.
 """
 
 from __future__ import annotations
@@ -18,20 +22,19 @@ from pathlib import Path
 
 import numpy as np
 
+from planner import MotionPlanner, PlannerConfig
 from planner.errors import NoPathError, PlannerError, StartInCollisionError, TargetInCollisionError
 from pointing.deprojection import deproject_waypoint, flat_top
 from pointing.errors import PointingError
-from v2f.errors import CommandError, ConfigError
-from v2f.geometry import Pose, rotation_error
-from v2f.sim.planning import motion_planner
-from v2f.evaluation.policy_eval import chunk_command, to_policy_observation
+from v2f.errors import ConfigError, V2FError
+from v2f.geometry import Pose, tool_orientation
+from v2f.runtime.controllers import JointTrajectoryController, SettleController, SettleTolerances
+from v2f.runtime.loop import TIMEOUT_REASON, ControlLoop, ForceGuard, Judge, LoopOutcome, force_statistic
+from v2f.runtime.policy import PolicyController
 from v2f.runtime.recording import EpisodeRecorder
-from v2f.runtime.robot import Observation
-from v2f.sim.episode import TIMEOUT_REASON, force_statistic
-from v2f.sim.model import SceneObject
-from v2f.sim.robot import SimConfig, SimRobot
-from v2f.sim.tasks import Task, TaskInstance
-from v2f.sim.tasks.expert import tool_orientation
+from v2f.runtime.robot import Observation, Robot
+from v2f.runtime.scene import SceneModel
+from v2f.runtime.task import TaskSpec
 
 # Words that name a task, checked in this order ("plug the usb into the port" is `insert`).
 TASK_WORDS = (
@@ -64,6 +67,7 @@ class V2FConfig:
     retreat_m: float = 0.03
     watchdog_error_n: float = 20.0  # |predicted - measured| force that is logged as a warning
     watchdog_stops: bool = False  # ... and, if set, ends the episode
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
 @dataclass
@@ -81,7 +85,8 @@ class RunResult:
     force_statistic_n: float = 0.0
     rrd: str | None = None
     watchdog_warnings: int = 0
-    task_summary: dict[str, float] = field(default_factory=dict)  # the task monitor's figures at the end
+    task_summary: dict[str, float] = field(default_factory=dict)  # the judge's figures at the end
+    scene: str | None = None  # where the planner's obstacles came from: "perceived" or "oracle"
 
     def to_json(self) -> dict:
         return {
@@ -99,6 +104,7 @@ class RunResult:
             "rrd": self.rrd,
             "watchdog_warnings": self.watchdog_warnings,
             "task_summary": self.task_summary,
+            "scene": self.scene,
         }
 
 
@@ -113,106 +119,74 @@ def task_from_instruction(instruction: str) -> str:
     )
 
 
-class OraclePointer:
-    """Points at the ground-truth keypoint of a simulated scene: the pointing upper bound, for
-    evaluating the rest of the system apart from pointing errors."""
-
-    def __init__(self, instance: TaskInstance, camera) -> None:
-        from pointing.deprojection import project_points
-
-        ((self.u, self.v),) = project_points(instance.keypoint[None], camera.intrinsics, camera.base_from_camera)
-
-    def point(self, image: np.ndarray, instruction: str):
-        from pointing.records import Pixel
-
-        return [Pixel(float(self.u), float(self.v))]
-
-
-def scene_objects(robot: SimRobot) -> tuple[SceneObject, ...]:
-    """Every colliding scene primitive of the compiled world (hook-built parts included), for the planner."""
-    import mujoco
-
-    model, data = robot.model, robot.data
-    shapes = {
-        int(mujoco.mjtGeom.mjGEOM_BOX): "box",
-        int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder",
-        int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
-        int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
-    }
-    objects = []
-    for g in range(model.ngeom):
-        kind = int(model.geom_type[g])
-        if model.geom_contype[g] != 1 or kind not in shapes or model.geom(g).name == "table":
-            continue
-        size = {"box": 3, "cylinder": 2, "sphere": 1, "capsule": 2}[shapes[kind]]
-        quat = np.empty(4)
-        mujoco.mju_mat2Quat(quat, data.geom_xmat[g])
-        objects.append(
-            SceneObject(
-                model.geom(g).name or f"geom{g}",
-                shapes[kind],
-                tuple(float(s) for s in model.geom_size[g][:size]),
-                tuple(float(p) for p in data.geom_xpos[g]),
-                tuple(float(q) for q in quat),
-            )
-        )
-    return tuple(objects)
-
-
 class V2FEpisode:
-    """One episode of the full system on the simulated robot."""
+    """One episode of the full system on any `Robot`.
+
+    `pointer` finds the contact pixel (`point(image, instruction) -> [Pixel, ...]`), `policy` is
+    the interaction-mode contact policy, `scene` gives the planner's obstacles, `judge` says
+    whether the task succeeded, `task` holds the task's tool, limits and approach. The robot is
+    reset (to its home pose) at the start of `run` and left open: its owner closes it.
+    """
 
     def __init__(
         self,
-        task: Task,
-        instance: TaskInstance,
+        robot: Robot,
         pointer,
         policy,
+        scene: SceneModel,
+        judge: Judge,
+        task: TaskSpec,
         config: V2FConfig | None = None,
         rrd: str | Path | None = None,
         seed: int = 0,
     ) -> None:
-        self.task, self.instance, self.pointer, self.policy = task, instance, pointer, policy
+        if pointer is None:
+            raise ConfigError(
+                "V2FEpisode needs a pointer: a keypoint head, a VLM backend, or (in simulation) the oracle asked "
+                "for by name (v2f.sim.oracle.OraclePointer, `--pointer oracle`)"
+            )
+        self.robot, self.pointer, self.policy, self.scene, self.judge = robot, pointer, policy, scene, judge
+        self.task = task
         self.config = config or V2FConfig()
         self.rrd = Path(rrd) if rrd else None
         self.seed = seed
 
-    def run(self, instruction: str | None = None) -> RunResult:
-        instruction = instruction or self.instance.instruction
-        sim = SimConfig(world=self.instance.world(), scene_hook=lambda spec: self.task.build(spec, self.instance))
-        robot = SimRobot(sim)
+    def run(self, instruction: str) -> RunResult:
         recorder = EpisodeRecorder(self.rrd) if self.rrd else None
-        self._robot, self._recorder, self._step = robot, recorder, 0
-        self._monitor = self.task.monitor(robot.model, self.instance)
-        self._wrenches: list[np.ndarray] = []
+        self._recorder, self._policy_controller = recorder, None
+        loop = ControlLoop(self.robot, self.judge, on_observation=[self._log])
+        self._loop = loop
         result = RunResult(False, "", Stage.APPROACH.value, rrd=str(self.rrd) if self.rrd else None)
+        result.scene = self.scene.name
         try:
-            obs = robot.reset(seed=self.seed)
-            self._log(obs)
-            self._stage(f"instruction: {instruction!r}; task {self.task.name}")
+            obs = loop.start(self.robot.reset(seed=self.seed))
+            self._stage(f"instruction: {instruction!r}; task {self.task.name}; scene {self.scene.name}")
             obs = self._approach(obs, instruction, result)
             if obs is not None:
                 obs = self._handover(obs, result)
             if obs is not None:
                 self._interaction(obs, result)
         finally:
-            result.peak_force_n = float(max((np.linalg.norm(w[:3]) for w in self._wrenches), default=0.0))
-            result.force_statistic_n = force_statistic(self.task, np.array(self._wrenches)) if self._wrenches else 0.0
-            result.task_summary = self._monitor.summary()
+            wrenches = np.array(loop.wrenches)
+            result.peak_force_n = float(np.linalg.norm(wrenches[:, :3], axis=1).max()) if len(wrenches) else 0.0
+            result.force_statistic_n = force_statistic(self.task.force_statistic, wrenches)
+            result.task_summary = self.judge.summary()
             self._stage(f"{result.stage}: {result.reason}", level="INFO" if result.success else "WARN")
             if recorder:
                 recorder.close()
-            robot.close()
         return result
 
     # -- stages ----------------------------------------------------------------------------------
 
+    def _guard(self, direction: np.ndarray | None) -> ForceGuard:
+        limit = self.config.force_limit_n or self.task.force_limit_n
+        return ForceGuard(limit, self.config.retreat_m, direction=direction)
+
     def _approach(self, obs: Observation, instruction: str, result: RunResult) -> Observation | None:
         began = time.perf_counter()
         camera = obs.fixed_camera
-        pointer = self.pointer or OraclePointer(self.instance, camera)
         try:
-            pixel = pointer.point(obs.rgb_fixed, instruction)[0]
+            pixel = self.pointer.point(obs.rgb_fixed, instruction)[0]
         except PointingError as error:
             return self._fail(result, f"no point found: {error}", began, Stage.APPROACH)
         yaw_offset = self.task.flat_top_yaw_offset_rad
@@ -236,11 +210,14 @@ class V2FEpisode:
             f"tool yaw {np.degrees(yaw):.1f} deg"
         )
         goal = Pose(position + normal * self.config.standoff_m, tool_orientation(normal, yaw))
-        objects = scene_objects(self._robot)
-        target = min(objects, key=lambda o: np.linalg.norm(np.array(o.position) - position)).name
+        kinematics = self.robot.kinematic_model()
         try:
-            planner = motion_planner(self.instance.tool, objects)
-            plan = planner.plan(self._robot.joints, goal.as_matrix(), seed=self.seed, target_object=target)
+            scene = self.scene.planning_scene(obs, position, kinematics)
+        except V2FError as error:
+            return self._fail(result, f"no scene: {error}", began, Stage.APPROACH)
+        try:
+            planner = MotionPlanner(kinematics, scene.obstacles, self.config.planner)
+            plan = planner.plan(obs.joints, goal.as_matrix(), seed=self.seed, target_object=scene.target)
         except (TargetInCollisionError, StartInCollisionError, NoPathError) as error:
             return self._fail(result, f"planning failure: {error}", began, Stage.APPROACH)
         except PlannerError as error:
@@ -249,119 +226,89 @@ class V2FEpisode:
         if self._recorder:
             tcp = np.array([planner.robot.frame_pose(q)[:3, 3] for q in plan.trajectory.positions])
             self._recorder.planned_path(tcp)
-        self._stage(f"planned {plan.trajectory.duration_s:.2f} s in {plan.timings.total_ms:.0f} ms")
-        self._robot.command_gripper(self.task.approach_gripper)
-        for q in plan.trajectory.positions[1:]:
-            self._robot.command_joints(q)
-            obs = self._advance()
-            if self._guard(obs, result, normal):
-                return None
+        self._stage(
+            f"planned {plan.trajectory.duration_s:.2f} s in {plan.timings.total_ms:.0f} ms among "
+            f"{len(scene.obstacles)} {scene.source} obstacles"
+        )
+        trajectory = JointTrajectoryController(plan.trajectory.positions[1:], self.task.approach_gripper)
+        outcome = self._loop.run(trajectory, obs, len(trajectory.positions), guard=self._guard(normal))
+        if outcome.failed:
+            return self._end(result, outcome, began, Stage.APPROACH)
         result.stage_seconds["approach"] = time.perf_counter() - began
         self._goal, self._normal = goal, normal
-        return obs
+        return outcome.obs
 
     def _handover(self, obs: Observation, result: RunResult) -> Observation | None:
         began = time.perf_counter()
         cfg = self.config
-        self._robot.command_tcp_pose(self._goal)
-        for _ in range(int(cfg.settle_timeout_s * self._robot.control_hz)):
-            position_error = np.linalg.norm(obs.tcp_pose.position - self._goal.position)
-            angle_error = np.linalg.norm(rotation_error(self._goal.rotation, obs.tcp_pose.rotation))
-            speed = np.linalg.norm(obs.tcp_velocity[:3])
-            if (
-                position_error < cfg.position_tolerance_m
-                and angle_error < cfg.orientation_tolerance_rad
-                and (speed < cfg.speed_tolerance_m_s)
-            ):
-                # Re-tare at handover: the policy was trained on signals tared at this moment.
-                self._robot.tare()
-                obs = self._advance()
-                result.stage_seconds["handover"] = time.perf_counter() - began
-                self._stage(
-                    f"handover at {np.round(obs.tcp_pose.position, 3).tolist()} m "
-                    f"(error {1000 * position_error:.1f} mm, {np.degrees(angle_error):.1f} deg)"
-                )
-                return obs
-            obs = self._advance()
-        return self._fail(result, "timeout: the arm did not settle at the approach pose", began, Stage.HANDOVER)
+        tolerances = SettleTolerances(cfg.position_tolerance_m, cfg.orientation_tolerance_rad, cfg.speed_tolerance_m_s)
+        # Re-tare at handover: the policy was trained on signals tared at this moment.
+        settle = SettleController(
+            self._goal, tolerances, self.task.approach_gripper, on_settled=lambda _: self.robot.tare()
+        )
+        steps = int(cfg.settle_timeout_s * self.robot.control_hz)
+        outcome = self._loop.run(settle, obs, steps, guard=self._guard(self._normal))
+        if outcome.ending == "timeout":
+            return self._fail(result, "timeout: the arm did not settle at the approach pose", began, Stage.HANDOVER)
+        if outcome.failed:
+            return self._end(result, outcome, began, Stage.HANDOVER)
+        result.stage_seconds["handover"] = time.perf_counter() - began
+        position_error, angle_error = settle.errors
+        self._stage(
+            f"handover at {np.round(outcome.obs.tcp_pose.position, 3).tolist()} m "
+            f"(error {1000 * position_error:.1f} mm, {np.degrees(angle_error):.1f} deg)"
+        )
+        return outcome.obs
 
     def _interaction(self, obs: Observation, result: RunResult) -> None:
         began = time.perf_counter()
-        cfg = self.config
-        limit_s = cfg.interaction_timeout_s or self.task.episode_seconds
-        steps_left = int(limit_s * self._robot.control_hz)
+        limit_s = self.config.interaction_timeout_s or self.task.episode_seconds
         self.policy.reset(handover_pose=obs.tcp_pose.as_vector())
-        execute = self.policy.config.action_execute
-        while steps_left > 0:
-            chunk = self.policy.predict_chunk(to_policy_observation(obs))
-            for k in range(min(execute, steps_left)):
-                if k:
-                    self.policy.observe(to_policy_observation(obs))
-                predicted = chunk.forces[k] if chunk.forces is not None else None
-                command = chunk_command(chunk, k, obs)
-                try:
-                    self._robot.command_tcp_pose(command.target)
-                    self._robot.command_gripper(command.gripper)
-                except CommandError as error:
-                    self._fail(result, f"policy command rejected: {error}", began, Stage.INTERACTION)
-                    return
-                obs = self._advance(predicted)
-                steps_left -= 1
-                if self._guard(obs, result, self._normal):
-                    result.stage_seconds["interaction"] = time.perf_counter() - began
-                    return
-                if predicted is not None and np.linalg.norm(predicted[:3] - obs.wrench_tcp[:3]) > cfg.watchdog_error_n:
-                    result.watchdog_warnings += 1
-                    self._stage(
-                        f"watchdog: predicted {np.round(predicted[:3], 1).tolist()} N vs measured "
-                        f"{np.round(obs.wrench_tcp[:3], 1).tolist()} N",
-                        level="WARN",
-                    )
-                    if cfg.watchdog_stops:
-                        self._fail(
-                            result, "force watchdog: prediction and measurement disagree", began, Stage.INTERACTION
-                        )
-                        return
-                if self._monitor.success():
-                    result.success, result.stage, result.reason = True, Stage.DONE.value, "task completed"
-                    result.stage_seconds["interaction"] = time.perf_counter() - began
-                    return
-        self._fail(result, TIMEOUT_REASON, began, Stage.INTERACTION)
+        controller = PolicyController(self.policy)
+        self._policy_controller = controller
+        outcome = self._loop.run(
+            controller,
+            obs,
+            int(limit_s * self.robot.control_hz),
+            guard=self._guard(self._normal),
+            stop_on_success=True,
+            checks=[lambda obs: self._watchdog(obs, controller, result)],
+        )
+        if outcome.ending == "success":
+            result.success, result.stage, result.reason = True, Stage.DONE.value, "task completed"
+            result.stage_seconds["interaction"] = time.perf_counter() - began
+            return
+        if outcome.ending == "rejected":
+            outcome.reason = f"policy {outcome.reason}"
+        self._end(result, outcome, began, Stage.INTERACTION)
+
+    def _watchdog(self, obs: Observation, controller: PolicyController, result: RunResult) -> str | None:
+        predicted = controller.last_predicted_force
+        if predicted is None or np.linalg.norm(predicted[:3] - obs.wrench_tcp[:3]) <= self.config.watchdog_error_n:
+            return None
+        result.watchdog_warnings += 1
+        self._stage(
+            f"watchdog: predicted {np.round(predicted[:3], 1).tolist()} N vs measured "
+            f"{np.round(obs.wrench_tcp[:3], 1).tolist()} N",
+            level="WARN",
+        )
+        return "force watchdog: prediction and measurement disagree" if self.config.watchdog_stops else None
 
     # -- plumbing ----------------------------------------------------------------------------------
 
-    def _guard(self, obs: Observation, result: RunResult, normal: np.ndarray) -> bool:
-        """Force guard: beyond the limit, retreat along the normal at once and fail."""
-        limit = self.config.force_limit_n or self.task.force_limit_n
-        force = float(np.linalg.norm(obs.wrench_tcp[:3]))
-        if force <= limit:
-            return False
-        retreat = Pose(obs.tcp_pose.position + normal * self.config.retreat_m, obs.tcp_pose.quaternion)
-        self._robot.command_tcp_pose(retreat)
-        for _ in range(10):
-            self._advance()
-        result.success, result.stage = False, Stage.FAILED.value
-        retreat_cm = 100 * self.config.retreat_m
-        result.reason = f"force limit: {force:.1f} N exceeded {limit:.0f} N; retreated {retreat_cm:.0f} cm"
-        return True
-
-    def _advance(self, predicted_force: np.ndarray | None = None) -> Observation:
-        self._robot.step()
-        self._step += 1
-        self._monitor.update(self._robot.data, self._robot.ft.read())
-        obs = self._robot.observe()
-        self._log(obs, predicted_force)
-        return obs
-
-    def _log(self, obs: Observation, predicted_force: np.ndarray | None = None) -> None:
-        self._wrenches.append(obs.wrench_tcp)
+    def _log(self, obs: Observation) -> None:
         if self._recorder:
-            self._recorder.set_step(self._step, obs.time_s)
-            self._recorder.observation(obs, predicted_force)
+            controller = self._policy_controller
+            self._recorder.set_step(self._loop.step_index, obs.time_s)
+            self._recorder.observation(obs, controller.last_predicted_force if controller else None)
 
     def _stage(self, text: str, level: str = "INFO") -> None:
         if self._recorder:
             self._recorder.stage(text, level)
+
+    def _end(self, result: RunResult, outcome: LoopOutcome, began: float, stage: Stage) -> None:
+        reason = TIMEOUT_REASON if outcome.ending == "timeout" else outcome.reason
+        return self._fail(result, reason, began, stage)
 
     def _fail(self, result: RunResult, reason: str, began: float, stage: Stage) -> None:
         result.success, result.reason, result.stage = False, reason, Stage.FAILED.value

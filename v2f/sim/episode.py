@@ -1,31 +1,24 @@
-"""Runs one seeded task episode on the simulated robot with any controller, and records it."""
+"""Seeded task episodes on the simulated robot: any controller (an expert, a policy) or the whole V2F
+system, through the runtime's one control loop, judged by the task's monitor."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from pathlib import Path
 
 import numpy as np
 
 from pointing.deprojection import project_points
-from v2f.errors import CommandError
+from v2f.errors import ConfigError
 from v2f.geometry import rotation_error
-from v2f.runtime.robot import Observation
+from v2f.runtime.handover import RunResult, V2FConfig, V2FEpisode
+from v2f.runtime.loop import TIMEOUT_REASON, Controller, ControlLoop, force_statistic
+from v2f.runtime.robot import Command, Observation
+from v2f.sim.oracle import MonitorJudge, OraclePointer, OracleScene
 from v2f.sim.robot import SimConfig, SimRobot
 from v2f.sim.tasks import Task, TaskInstance
-from v2f.sim.tasks.expert import Command
 
-TIMEOUT_REASON = "timeout: the task was not completed in time"
-CONTACT_FORCE_N = 5.0  # the paper's threshold for "in contact" in the mean-force statistic
-
-
-class Controller(Protocol):
-    """Anything that drives an episode: a scripted expert or a learned policy."""
-
-    done: bool
-    handover_step: int | None
-
-    def act(self, obs: Observation) -> Command: ...
+SCENE_MODELS = ("perceived", "oracle")
 
 
 @dataclass
@@ -60,15 +53,15 @@ class EpisodeRecord:
         return np.asarray(self.steps[key])
 
 
-def force_statistic(task: Task, wrench: np.ndarray, start: int = 0) -> float:
-    """The paper's force figure: peak |f| (short-horizon tasks) or mean |f| over |f| > 5 N."""
-    magnitude = np.linalg.norm(np.asarray(wrench)[start:, :3], axis=1)
-    if magnitude.size == 0:
-        return 0.0
-    if task.force_statistic == "peak":
-        return float(magnitude.max())
-    in_contact = magnitude[magnitude > CONTACT_FORCE_N]
-    return float(in_contact.mean()) if in_contact.size else 0.0
+def sim_robot(task: Task, instance: TaskInstance, sim_config: SimConfig | None = None) -> SimRobot:
+    """A simulated robot in the world of `instance` (its objects, tool and the task's sprung parts)."""
+    base = sim_config or SimConfig()
+    config = replace(
+        base,
+        world=replace(instance.world(), physics_hz=base.world.physics_hz),
+        scene_hook=lambda spec: task.build(spec, instance),
+    )
+    return SimRobot(config)
 
 
 def run_episode(
@@ -81,41 +74,69 @@ def run_episode(
     stop_on_success: bool = False,
 ) -> EpisodeRecord:
     """Reset a world for `instance`, run `controller` until it is done or the task's time is up."""
-    base = sim_config or SimConfig()
-    config = replace(
-        base,
-        world=replace(instance.world(), physics_hz=base.world.physics_hz),
-        scene_hook=lambda spec: task.build(spec, instance),
-    )
-    robot = SimRobot(config)
+    robot = sim_robot(task, instance, sim_config)
     try:
         obs = robot.reset(seed=instance.seed)
-        monitor = task.monitor(robot.model, instance)
+        judge = MonitorJudge(task.monitor(robot.model, instance), robot)
         episode = EpisodeRecord(instance)
-        if config.render:
+        render = robot.config.render
+        if render:
             _first_frame(robot, instance, obs, episode)
-        wrenches = []
-        for _ in range(int((max_seconds or task.episode_seconds) * robot.control_hz)):
-            command = controller.act(obs)
-            if record:
-                _record_step(episode, obs, command, record_images=config.render)
-            wrenches.append(obs.wrench_tcp)
-            try:
-                robot.command_tcp_pose(command.target)
-                robot.command_gripper(command.gripper)
-            except CommandError as error:  # a learned controller can ask for the impossible: end this episode
-                episode.stop_reason = f"command rejected: {error}"
-                break
-            robot.step()
-            monitor.update(robot.data, robot.ft.read())
-            if controller.done or (stop_on_success and monitor.success()):
-                break
-            obs = robot.observe() if config.render else robot.observe_state()
-        episode.handover_index = controller.handover_step if controller.handover_step is not None else 0
-        episode.success = monitor.success() and episode.stop_reason is None
-        episode.summary = monitor.summary()
-        episode.force_statistic = force_statistic(task, np.array(wrenches), episode.handover_index)
+        hooks = [lambda obs, command: _record_step(episode, obs, command, record_images=render)] if record else []
+        loop = ControlLoop(robot, judge, before_step=hooks)
+        loop.start(obs)
+        steps = int((max_seconds or task.episode_seconds) * robot.control_hz)
+        outcome = loop.run(controller, obs, steps, stop_on_success=stop_on_success)
+        if outcome.ending == "rejected":
+            episode.stop_reason = outcome.reason
+        handover = getattr(controller, "handover_step", None)
+        episode.handover_index = handover if handover is not None else 0
+        episode.success = judge.success() and episode.stop_reason is None
+        episode.summary = judge.summary()
+        episode.force_statistic = force_statistic(task.force_statistic, np.array(loop.wrenches), episode.handover_index)
         return episode
+    finally:
+        robot.close()
+
+
+def run_v2f(
+    task: Task,
+    instance: TaskInstance,
+    pointer,
+    policy,
+    scene: str = "perceived",
+    config: V2FConfig | None = None,
+    rrd: str | Path | None = None,
+    seed: int | None = None,
+    instruction: str | None = None,
+) -> RunResult:
+    """One V2F episode in the world of `instance`: `pointer` is a pointer or "oracle" (the ground-truth
+    keypoint), `scene` "perceived" (obstacles from the fixed camera's depth) or "oracle" (the exact geometry)."""
+    if scene not in SCENE_MODELS:
+        raise ConfigError(f"unknown scene model {scene!r}; use one of {', '.join(SCENE_MODELS)}")
+    robot = sim_robot(task, instance)
+    try:
+        if isinstance(pointer, str) and pointer == "oracle":
+            pointer = OraclePointer(instance, robot.cameras.info(robot.data, "fixed"))
+        if scene == "oracle":
+            scene_model = OracleScene(robot)
+        else:
+            from v2f.runtime.perception import PerceivedScene
+
+            scene_model = PerceivedScene()
+        judge = MonitorJudge(task.monitor(robot.model, instance), robot)
+        episode = V2FEpisode(
+            robot,
+            pointer,
+            policy,
+            scene_model,
+            judge,
+            task.spec,
+            config,
+            rrd=rrd,
+            seed=instance.seed if seed is None else seed,
+        )
+        return episode.run(instruction or instance.instruction)
     finally:
         robot.close()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -16,6 +17,9 @@ from v2f.sim.control import ArmController, ImpedanceGains, JointGains
 from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS, FTSensor, WrenchNoise
 from v2f.sim.model import ARM_JOINTS, TCP_SITE, TOOL_PREFIX, WorldConfig, build_world_spec
 from v2f.sim.published_kinematics import LOWER, UPPER
+
+if TYPE_CHECKING:
+    from planner import RobotModel
 
 # Flange pointing down over the table, elbow up: TCP about 0.4 m in front of the base.
 HOME_JOINTS = (0.0, -0.3, -1.0, 0.0, 1.3, 0.0)
@@ -33,7 +37,7 @@ class SimConfig:
     joint_gains: JointGains = field(default_factory=JointGains)
     home_joints: tuple[float, ...] = HOME_JOINTS
     home_jitter_rad: float = 0.0  # uniform joint noise at reset, seeded
-    render: bool = True  # False skips the cameras (fast physics-only runs)
+    render: bool = True  # False skips the cameras (fast physics-only runs: observations carry blank images)
     # Adds what primitives cannot express (sprung parts, tool variants) to the world before it
     # is compiled; tasks use it.
     scene_hook: Callable[[mujoco.MjSpec], None] | None = None
@@ -43,7 +47,11 @@ class SimConfig:
 
 
 class SimRobot:
-    """Implements `v2f.runtime.robot.Robot` on MuJoCo. Not thread-safe; one per process or worker."""
+    """Implements `v2f.runtime.robot.Robot` on MuJoCo. Not thread-safe; one per process or worker.
+
+    `model` and `data` are public for what only a simulator may read: the task monitors (the
+    judge), the oracle scene and pointer, and the evaluations. The runtime never touches them.
+    """
 
     def __init__(self, config: SimConfig | None = None) -> None:
         self.config = config = config or SimConfig()
@@ -74,6 +82,7 @@ class SimRobot:
         self.ft = FTSensor(self.model, "ft_sensor", "ft_site", TCP_SITE, config.wrench_noise, config.control_hz)
         w = config.world
         self.cameras = CameraRig(self.model, w.image_width, w.image_height) if config.render else None
+        self._kinematics: RobotModel | None = None
         self.reset(seed=0)
 
     def _find(self, kind: mujoco.mjtObj, name: str) -> int | None:
@@ -98,11 +107,11 @@ class SimRobot:
         mujoco.mj_forward(self.model, self.data)
         self.ft.reset(rng)
         self.ft.tare(self.data)
-        return self.observe() if self.cameras else self._observe_without_images()
+        return self.observe()
 
     def observe(self) -> Observation:
-        if self.cameras is None:
-            raise RuntimeError("this SimRobot was built with render=False; use observe_state()")
+        if self.cameras is None:  # render=False: physics-only runs see blank images
+            return self._observe_without_images()
         rgb_fixed, depth_fixed = self.cameras.render(self.data, "fixed", depth=True)
         rgb_wrist, _ = self.cameras.render(self.data, "wrist")
         return self._observation(rgb_fixed, depth_fixed, rgb_wrist)
@@ -111,8 +120,6 @@ class SimRobot:
         w = self.config.world
         blank = np.zeros((w.image_height, w.image_width, 3), np.uint8)
         return self._observation(blank, np.zeros(blank.shape[:2], np.float32), blank)
-
-    observe_state = _observe_without_images
 
     def command_tcp_pose(self, target: Pose) -> None:
         position = np.asarray(target.position, dtype=float)
@@ -165,6 +172,14 @@ class SimRobot:
             mujoco.mj_step2(self.model, self.data)
         mujoco.mj_forward(self.model, self.data)  # sensors and kinematics at the new time
         self.ft.sample(self.data)
+
+    def kinematic_model(self) -> RobotModel:
+        """The planner's model of this arm and its tool, read from the MJCF the simulator builds (cached)."""
+        if self._kinematics is None:
+            from v2f.sim.planning import robot_model
+
+            self._kinematics = robot_model(self.config.world.tool)
+        return self._kinematics
 
     # -- helpers ---------------------------------------------------------------------------------
 
