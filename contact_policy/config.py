@@ -20,7 +20,7 @@ ACTION_ANCHORS = ("step", "chunk")
 class ForceFlowConfig:
     """Everything that fixes the network's shape and the meaning of its inputs and outputs.
 
-    The defaults are the paper's values (DESIGN.md, paper appendix table); a checkpoint stores this
+    The defaults are the paper's values (its appendix table, docs/contact_policy.md); a checkpoint stores this
     config and refuses to load into a different one.
     """
 

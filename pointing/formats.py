@@ -1,4 +1,4 @@
-"""The point answer formats of pointing VLMs: prompts, emitters and parsers (DESIGN.md).
+"""The point answer formats of pointing VLMs: prompts, emitters and parsers (docs/pointing.md).
 
 | format | answer | coordinates |
 |---|---|---|

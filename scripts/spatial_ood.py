@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-# The paper's real-robot figures (DESIGN.md): every policy alone 0 %, ForceFlow + V2F 40 / 10 / 50 %.
+# The paper's real-robot figures (its spatial-OOD table): every policy alone 0 %, ForceFlow + V2F 40 / 10 / 50 %.
 PAPER_REAL_ROBOT = {"press": (0.0, 0.40), "plug": (0.0, 0.10), "clean_whiteboard": (0.0, 0.50)}
 
 

@@ -2,7 +2,7 @@
 
 MuJoCo's `force`/`torque` sensors report what link6 exerts on the sensor body and everything
 below it, weight and inertia included, with no noise. This turns them into the wrench that
-DESIGN.md defines (what the environment exerts on the tool, in the tcp frame, tared and
+docs/robot.md defines (what the environment exerts on the tool, in the tcp frame, tared and
 gravity-compensated) and then adds the imperfections of a real sensor.
 """
 
