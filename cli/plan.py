@@ -79,7 +79,7 @@ def _bench(args: argparse.Namespace) -> int:
         bar.update(done - bar.n)
 
     try:
-        report = run_planner_bench(args.n, args.seed, args.tool, _planner_config(args), progress)
+        report = run_planner_bench(args.n, args.seed, args.tool, _planner_config(args), progress, scene=args.scene)
     except PlannerError as error:
         print(f"v2f: error: {error}", file=sys.stderr)
         return 2
@@ -92,7 +92,10 @@ def _bench(args: argparse.Namespace) -> int:
         for key, value in figures.items():
             bound = THRESHOLDS.get(key)
             target = f"  (target {bound[0]} {bound[1]:g})" if bound else ""
-            print(f"{key:22s} {value:12.6g}{target}", file=sys.stderr)
+            shown = f"{value:>12}" if isinstance(value, str) else f"{value:12.6g}"
+            print(f"{key:22s} {shown}{target}", file=sys.stderr)
+    if report.perception_ms is not None:
+        print(f"perceived the scene from one fixed-camera frame in {report.perception_ms:.0f} ms", file=sys.stderr)
     for reason, count in sorted(report.failures.items()):
         print(f"failed plans: {count} x {reason}", file=sys.stderr)
     for kind, (slowest_ms, wrong) in report.impossible.items():
@@ -133,5 +136,12 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
         "planner", help="IK + OMPL + Ruckig on seeded approach targets, executed in MuJoCo (issue 4 figures)"
     )
     bench.add_argument("--n", type=int, default=200, help="number of reachable targets")
+    bench.add_argument(
+        "--scene",
+        choices=("perceived", "oracle"),
+        default="perceived",
+        help="the planner's obstacles: perceived from the fixed camera's depth at home, or the exact primitives "
+        "(default: %(default)s)",
+    )
     _add_planner_options(bench)
     bench.set_defaults(handler=_bench)

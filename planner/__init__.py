@@ -5,8 +5,8 @@
     plan = planner.plan(start_joints, target_tcp_4x4, seed=0)  # or a PlannerError saying why not
     plan.trajectory.positions                                  # (k, n) at the control rate
 
-Takes plain data only (an MJCF path, `JointLimits`, `Obstacle`s, numpy arrays) and imports no
-other project package.
+Takes plain data only (an MJCF path, `JointLimits`, `Obstacle`s and `HeightField`s, numpy arrays)
+and imports no other project package.
 """
 
 from planner.collision import CollisionChecker, CollisionMargins
@@ -24,7 +24,7 @@ from planner.ik import IkConfig, IkResult, pose_error, solve_ik
 from planner.path import PLANNERS, PathConfig, plan_path
 from planner.planner import PRESETS, MotionPlan, MotionPlanner, PlannerConfig, PlanTimings
 from planner.robot import JointLimits, RobotModel
-from planner.scene import Obstacle
+from planner.scene import HeightField, Obstacle, SceneObstacle
 from planner.trajectory import JointTrajectory, TimedPath, limit_ratios
 
 __all__ = [
@@ -32,6 +32,7 @@ __all__ = [
     "PRESETS",
     "CollisionChecker",
     "CollisionMargins",
+    "HeightField",
     "IkConfig",
     "IkResult",
     "InvalidStartError",
@@ -48,6 +49,7 @@ __all__ = [
     "PlannerConfig",
     "PlannerError",
     "RobotModel",
+    "SceneObstacle",
     "StartInCollisionError",
     "TargetInCollisionError",
     "TimedPath",

@@ -27,7 +27,7 @@ import pinocchio as pin
 
 from planner.errors import PlannerError
 from planner.robot import RobotModel
-from planner.scene import Obstacle
+from planner.scene import SceneObstacle
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ class CollisionChecker:
     """Answers "is this configuration / straight joint motion free?" for one robot and one scene."""
 
     def __init__(
-        self, robot: RobotModel, obstacles: Sequence[Obstacle], margins: CollisionMargins | None = None
+        self, robot: RobotModel, obstacles: Sequence[SceneObstacle], margins: CollisionMargins | None = None
     ) -> None:
         self.robot = robot
         self.margins = margins or CollisionMargins()

@@ -14,7 +14,7 @@ from planner.errors import InvalidStartError, InvalidTargetError, StartInCollisi
 from planner.ik import IkConfig, pose_error, solve_ik
 from planner.path import PathConfig, plan_path
 from planner.robot import RobotModel
-from planner.scene import Obstacle
+from planner.scene import SceneObstacle
 from planner.trajectory import JointTrajectory, TimedPath
 
 START_LIMIT_TOLERANCE_RAD = 1e-3  # a measured start this close outside a limit is clipped onto it
@@ -60,7 +60,9 @@ class MotionPlan:
 class MotionPlanner:
     """Plans approach motions for one robot model in one static scene."""
 
-    def __init__(self, robot: RobotModel, obstacles: Sequence[Obstacle], config: PlannerConfig | None = None) -> None:
+    def __init__(
+        self, robot: RobotModel, obstacles: Sequence[SceneObstacle], config: PlannerConfig | None = None
+    ) -> None:
         self.robot = robot
         self.config = config or PlannerConfig()
         self.checker = CollisionChecker(robot, obstacles, self.config.margins)

@@ -2,6 +2,7 @@
 
 import itertools
 
+import coal
 import mujoco
 import numpy as np
 import pinocchio as pin
@@ -10,10 +11,12 @@ import pytest
 from planner import (
     CollisionChecker,
     CollisionMargins,
+    HeightField,
     InvalidStartError,
     JointLimits,
     MotionPlanner,
     Obstacle,
+    PlannerError,
     StartInCollisionError,
     TargetInCollisionError,
     TimedPath,
@@ -219,6 +222,110 @@ def test_collision_model_agrees_with_mujoco_contacts():
         if {(a, b) for a, b in loose.colliding_pairs(q) if b in scene} == set():
             assert not mujoco_pairs
     assert contacts_seen > 50  # the comparison saw plenty of contacts
+
+
+def _collides(shape_a, pose_a: np.ndarray, shape_b, pose_b: np.ndarray, margin: float) -> bool:
+    request, result = coal.CollisionRequest(), coal.CollisionResult()
+    request.security_margin = margin
+    transform_a = coal.Transform3s(pose_a[:3, :3], pose_a[:3, 3])
+    transform_b = coal.Transform3s(pose_b[:3, :3], pose_b[:3, 3])
+    return coal.collide(shape_a, transform_a, shape_b, transform_b, request, result) > 0
+
+
+def _at(x: float, y: float, z: float) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, 3] = (x, y, z)
+    return pose
+
+
+def test_height_field_cells_stand_where_their_indices_say():
+    heights = np.zeros((5, 10))
+    heights[1, 7] = 0.1  # row 1 (y), column 7 (x): centre at (0.3 + 7.5 * 0.02, -0.1 + 1.5 * 0.02)
+    field = HeightField("field", 0.02, heights, (0.3, -0.1), -0.01)
+    geometry, placement = field.collision_geometry(), field.placement().homogeneous
+    probe = coal.Sphere(0.004)
+    assert _collides(probe, _at(0.45, -0.07, 0.09), geometry, placement, 0.0)  # inside the raised column
+    assert not _collides(probe, _at(0.45, -0.07, 0.11), geometry, placement, 0.0)  # 6 mm above its top
+    assert not _collides(probe, _at(0.45, -0.01, 0.09), geometry, placement, 0.0)  # row 3, the mirror image of row 1
+    assert not _collides(probe, _at(0.29, -0.07, 0.005), geometry, placement, 0.0)  # beside the field
+    assert field.size_xy == pytest.approx((0.2, 0.1))
+
+
+@pytest.mark.parametrize(
+    ("heights", "cell", "message"),
+    [
+        (np.zeros(4), 0.01, r"a \(ny, nx\) array"),
+        (np.full((2, 2), np.nan), 0.01, "finite"),
+        (np.zeros((2, 2)), 0.0, "positive length"),
+        (np.full((2, 2), -0.5), 0.01, "below min_height"),
+    ],
+)
+def test_malformed_height_fields_say_what_is_wrong(heights, cell, message):
+    with pytest.raises(PlannerError, match=message):
+        HeightField("field", cell, heights, (0.0, 0.0), -0.01)
+
+
+@pytest.mark.parametrize("tool", TOOLS)
+def test_every_robot_geometry_kind_collides_with_a_height_field(tool):
+    """coal pairs height fields with the robot's capsules, cylinders and boxes, margins included."""
+    plateau = HeightField("plateau", 0.01, np.full((20, 20), 0.1), (-0.1, -0.1), -0.01)
+    field, placement = plateau.collision_geometry(), plateau.placement().homogeneous
+    kinds = set()
+    for obj in robot_model(tool).collision_model.geometryObjects:
+        shape = obj.geometry
+        kinds.add(type(shape).__name__)
+        shape.computeLocalAABB()
+        bottom = shape.aabb_local.min_[2]
+        for gap, expected in ((-0.005, True), (0.005, True), (0.015, False)):
+            pose = _at(0.0, 0.0, 0.1 + gap - bottom)
+            assert _collides(shape, pose, field, placement, 0.01) == expected, f"{obj.name} at a {gap} m gap"
+    assert kinds == {"Capsule", "Cylinder", "Box"}
+
+
+def test_a_raised_patch_under_the_tool_respects_the_margins():
+    robot = robot_model("pusher")
+    tcp = robot.frame_pose(HOME)[:3, 3]
+
+    def patch(depth_below_face: float) -> HeightField:
+        heights = np.zeros((40, 40))
+        heights[19:22, 19:22] = tcp[2] - depth_below_face  # 3 x 3 cells centred under the pusher face
+        return HeightField("field", 0.01, heights, (tcp[0] - 0.2, tcp[1] - 0.2), -0.01)
+
+    margins = CollisionMargins(safety_margin_m=0.01, target_margin_m=0.005)
+    near = CollisionChecker(robot, [patch(0.007)], margins)
+    assert near.colliding_pairs(HOME) == [("tool/face", "field")]  # within the 10 mm safety margin
+    near.set_target(["field"])
+    assert near.is_free(HOME)  # but clear of the 5 mm target margin
+    assert not CollisionChecker(robot, [patch(-0.01)], margins).is_free(HOME)  # the tool inside the patch
+    assert CollisionChecker(robot, [patch(0.03)], margins).is_free(HOME)  # well clear
+
+
+def test_a_height_field_covers_the_box_it_rasterises_and_little_more():
+    """Random configurations near a box: the field (cells aligned with the box) collides wherever the
+    box does, and only where the box, grown by one cell, would."""
+    cell, margin = 0.01, 0.01
+    box = Obstacle("box", "box", (0.05, 0.05, 0.05), (0.45, 0.0, 0.05))  # x 0.40..0.50, y -0.05..0.05, top 0.1
+    heights = np.full((30, 30), -0.05)  # empty cells deep in the table, out of the way
+    heights[10:20, 5:15] = 0.1
+    field = HeightField("box", cell, heights, (0.35, -0.15), -0.05)
+    robot = robot_model("pusher")
+    table = CollisionChecker(robot, scene_obstacles([]), CollisionMargins(0.03, 0.03, 0.03))
+    exact = CollisionChecker(robot, [box], CollisionMargins(margin, margin, margin))
+    grown = CollisionChecker(robot, [box], CollisionMargins(margin + 1.5 * cell, margin, margin))
+    rastered = CollisionChecker(robot, [field], CollisionMargins(margin, margin, margin))
+    goal = solve_ik(robot, tool_down_pose(0.45, 0.0, 0.13), HOME, np.random.default_rng(0), lambda q: True).joints
+    rng = np.random.default_rng(5)
+    hits = misses = 0
+    for q in goal + rng.normal(0.0, 0.15, size=(300, 6)):
+        if not table.is_free(q):  # the field's floor lies inside the table
+            continue
+        box_hit = any(b == "box" for _, b in exact.colliding_pairs(q))
+        field_hit = any(b == "box" for _, b in rastered.colliding_pairs(q))
+        assert field_hit or not box_hit, f"the field misses the box at {q}"
+        if field_hit:
+            assert any(b == "box" for _, b in grown.colliding_pairs(q)), f"the field reaches past the grown box at {q}"
+        hits, misses = hits + field_hit, misses + (not field_hit)
+    assert hits > 30 and misses > 30  # both outcomes were seen
 
 
 def test_straight_motion_through_a_thin_wall_is_not_free(wall_planner):

@@ -11,3 +11,7 @@ class ConfigError(V2FError, ValueError):
 
 class CommandError(V2FError, ValueError):
     """A robot command that cannot be executed: NaN values, targets outside limits or reach."""
+
+
+class PerceptionError(V2FError, ValueError):
+    """A camera frame no scene can be perceived from: no valid depth, a mismatched camera, a target outside the view."""

@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 import rerun as rr
 
-from planner import MotionPlan, MotionPlanner, Obstacle
+from planner import HeightField, MotionPlan, MotionPlanner, SceneObstacle
 
 OBSTACLE_COLOUR = (150, 150, 160, 120)
 PATH_COLOUR = (40, 120, 230)
@@ -57,7 +57,9 @@ def _skeleton(robot, q: np.ndarray) -> np.ndarray:
     return np.array([*points, robot.frame_pose(q)[:3, 3]])
 
 
-def _primitive(obstacle: Obstacle):
+def _primitive(obstacle: SceneObstacle):
+    if isinstance(obstacle, HeightField):
+        return _columns(obstacle)
     w, x, y, z = obstacle.quaternion
     rotation = rr.Quaternion(xyzw=[x, y, z, w])
     position = np.asarray(obstacle.position, dtype=float)
@@ -76,3 +78,18 @@ def _primitive(obstacle: Obstacle):
             lengths=[2 * s[1]], radii=[s[0]], translations=[start], quaternions=[rotation], colors=OBSTACLE_COLOUR
         )
     return rr.Ellipsoids3D(centers=[position], half_sizes=[[s[0]] * 3], colors=OBSTACLE_COLOUR)
+
+
+def _columns(field: HeightField) -> rr.Boxes3D:
+    """The cells that hold something, as boxes from the field's floor to their tops."""
+    rows, cols = np.nonzero(field.heights > field.heights.min())
+    tops = field.heights[rows, cols]
+    centres = np.column_stack(
+        [
+            field.origin[0] + (cols + 0.5) * field.cell_m,
+            field.origin[1] + (rows + 0.5) * field.cell_m,
+            (tops + field.min_height) / 2,
+        ]
+    )
+    half_sizes = np.column_stack([np.full((len(tops), 2), field.cell_m / 2), (tops - field.min_height) / 2])
+    return rr.Boxes3D(centers=centres, half_sizes=half_sizes, colors=OBSTACLE_COLOUR)

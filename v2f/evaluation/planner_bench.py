@@ -6,10 +6,19 @@ named as the planner's target), half anywhere in the free space above the table.
 as reachable when a collision-free IK solution exists (found with many more seeds than the
 planner gets, from an independent generator); only reachable targets are kept.
 
+The planner's obstacles (`scene`): "perceived" (the default) are what `PerceivedScene` makes of
+the fixed camera's RGB-D frame, rendered once with the arm at home before the first target, as
+V2F perceives its scene once, at home, before the approach; each object approach names the
+perceived target part around the target's xy. "oracle" are the simulator's exact primitives,
+with the object itself named as the target. Either way the targets are drawn with the exact
+geometry, so both scenes are measured on the same targets.
+
 The simulated arm goes from wherever the previous motion left it (the measured joints) to each
 target, following the planned trajectory with its joint controller at 30 Hz, then holds the goal
-for half a second. Any contact between a robot geom and a scene geom during that time is an
-unintended contact: an independent check of the planner's collision model.
+for half a second. Any contact between a robot geom and a geom of any other body (the world's
+table and objects, or any free or sprung body) at any physics substep during that time is an
+unintended contact: an independent check of the planner's collision model and, with the
+perceived scene, of perception.
 
 Then come requests that must fail, each within a second and with the error that names the
 problem: targets out of reach, targets inside an object, and starts in collision.
@@ -38,8 +47,10 @@ from planner import (
     limit_ratios,
     solve_ik,
 )
+from v2f.errors import ConfigError
+from v2f.runtime.perception import HeightMap, PerceivedScene
 from v2f.sim.ft_sensor import WRENCH_NOISE_PRESETS
-from v2f.sim.model import SceneObject, WorldConfig
+from v2f.sim.model import ARM_ROOT_BODY, SceneObject, WorldConfig
 from v2f.sim.planning import motion_planner
 from v2f.sim.robot import SimConfig, SimRobot
 
@@ -57,6 +68,7 @@ THRESHOLDS = {
 }
 IMPOSSIBLE_MAX_MS = 1000.0  # an unreachable or colliding request must fail this fast
 IMPOSSIBLE_PER_KIND = 10
+SCENES = ("perceived", "oracle")  # where the planner's obstacles come from
 
 
 def benchmark_objects() -> tuple[SceneObject, ...]:
@@ -79,6 +91,7 @@ class ApproachTarget:
 
 @dataclass(frozen=True)
 class PlannerBenchReport:
+    scene: str  # "perceived" or "oracle"
     n: int
     success_rate: float
     median_ms: float
@@ -89,6 +102,7 @@ class PlannerBenchReport:
     failures: dict[str, int]  # error class name -> count (printed, not part of the JSON figures)
     # Impossible requests: kind -> (slowest failure in ms, how many raised the wrong error or none)
     impossible: dict[str, tuple[float, int]]
+    perception_ms: float | None = None  # rendering the frame and perceiving the scene (perceived only; printed)
 
     def unmet(self) -> list[str]:
         """The acceptance criteria this run misses, as 'key = value (needs op bound)'."""
@@ -106,6 +120,7 @@ class PlannerBenchReport:
 
     def to_json(self) -> dict:
         return {
+            "scene": self.scene,
             "n": self.n,
             "success_rate": self.success_rate,
             "median_ms": self.median_ms,
@@ -226,16 +241,59 @@ def _time_impossible(planner: MotionPlanner, requests: dict[str, list]) -> dict[
     return results
 
 
-def robot_scene_contacts(model: mujoco.MjModel, data: mujoco.MjData) -> set[tuple[str, str]]:
-    """(robot geom, scene geom) names of every contact between the robot and the scene right now."""
+def robot_bodies(model: mujoco.MjModel) -> np.ndarray:
+    """(nbody,) bool: the bodies of the arm's subtree (links, sensor, camera mount, tool)."""
+    return model.body_rootid == model.body(ARM_ROOT_BODY).id
+
+
+def robot_scene_contacts(
+    model: mujoco.MjModel, data: mujoco.MjData, robot: np.ndarray | None = None
+) -> set[tuple[str, str]]:
+    """(robot geom, other geom) names of every contact between the robot and any body not its own right now.
+
+    `robot` is `robot_bodies(model)`, computed here when not given.
+    """
+    if data.ncon == 0:
+        return set()
+    robot = robot_bodies(model) if robot is None else robot
+    geom1, geom2 = data.contact.geom1[: data.ncon], data.contact.geom2[: data.ncon]
+    on_robot1, on_robot2 = robot[model.geom_bodyid[geom1]], robot[model.geom_bodyid[geom2]]
     pairs = set()
-    for contact in data.contact[: data.ncon]:
-        b1, b2 = model.geom_bodyid[contact.geom1], model.geom_bodyid[contact.geom2]
-        if (b1 == 0) == (b2 == 0):  # scene-scene (the world body holds the scene) or robot-robot
-            continue
-        robot_geom, scene_geom = (contact.geom2, contact.geom1) if b1 == 0 else (contact.geom1, contact.geom2)
-        pairs.add((model.geom(robot_geom).name, model.geom(scene_geom).name))
+    for g1, g2, r1, r2 in zip(geom1, geom2, on_robot1, on_robot2, strict=True):
+        if r1 != r2:  # robot-robot pairs never collide in MuJoCo here; scene-scene ones are not the planner's
+            robot_geom, other_geom = (g1, g2) if r1 else (g2, g1)
+            pairs.add((model.geom(robot_geom).name, model.geom(other_geom).name))
     return pairs
+
+
+class _ContactLog:
+    """Collects unintended contacts at every physics substep (a `SimRobot.on_substep` callback)."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.robot = robot_bodies(model)
+        self.target_index = 0
+        self.contacts: set[tuple[int, str, str]] = set()
+
+    def __call__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        if data.ncon:
+            self.contacts |= {(self.target_index, *pair) for pair in robot_scene_contacts(model, data, self.robot)}
+
+
+class _PerceivedPlanners:
+    """Planners among the perceived scene: one without a target, one per object approach (split at its xy)."""
+
+    def __init__(self, perception: PerceivedScene, height_map: HeightMap, planner: MotionPlanner) -> None:
+        self.perception, self.height_map = perception, height_map
+        self.robot, self.config = planner.robot, planner.config
+        self.untargeted = MotionPlanner(self.robot, perception.scene_from(height_map, None).obstacles, self.config)
+
+    def for_target(self, target: ApproachTarget) -> tuple[MotionPlanner, str | None]:
+        if target.target_object is None:
+            return self.untargeted, None
+        xy = target.tcp_pose[:2, 3]
+        point = np.array([*xy, self.height_map.height_at(xy)])  # where the tool will work, below the tcp
+        scene = self.perception.scene_from(self.height_map, point)
+        return MotionPlanner(self.robot, scene.obstacles, self.config), scene.target
 
 
 def run_planner_bench(
@@ -245,51 +303,72 @@ def run_planner_bench(
     config: PlannerConfig | None = None,
     progress: Callable[[int, int], None] | None = None,
     impossible_per_kind: int = IMPOSSIBLE_PER_KIND,
+    scene: str = "perceived",
 ) -> PlannerBenchReport:
+    if scene not in SCENES:
+        raise ConfigError(f"unknown bench scene {scene!r}; use one of {', '.join(SCENES)}")
     objects = benchmark_objects()
-    planner = motion_planner(tool, objects, config)
+    oracle = motion_planner(tool, objects, config)
     rng = np.random.default_rng(seed)
-    targets = sample_targets(planner, objects, n, rng)
+    targets = sample_targets(oracle, objects, n, rng)
     world = WorldConfig(tool=tool, objects=objects)
-    robot = SimRobot(SimConfig(world=world, wrench_noise=WRENCH_NOISE_PRESETS["none"], render=False))
+    perceived = scene == "perceived"
+    robot = SimRobot(SimConfig(world=world, wrench_noise=WRENCH_NOISE_PRESETS["none"], render=perceived))
     times_ms: list[float] = []
     durations: list[float] = []
     ratios: list[float] = []
     failures: dict[str, int] = {}
-    contacts: set[tuple[int, str, str]] = set()
+    log = _ContactLog(robot.model)
+    robot.on_substep = log
+    perceived_planners, perception_ms = None, None
     try:
+        if perceived:  # once, at home, as V2F does
+            began = time.perf_counter()
+            perception = PerceivedScene()
+            height_map = perception.height_map(robot.observe(), oracle.robot)
+            perception_ms = (time.perf_counter() - began) * 1e3
+            perceived_planners = _PerceivedPlanners(perception, height_map, oracle)
         for index, target in enumerate(targets):
+            if perceived_planners is not None:
+                planner, target_object = perceived_planners.for_target(target)
+            else:
+                planner, target_object = oracle, target.target_object
             start = robot.joints
             began = time.perf_counter()
             try:
                 plan_seed = seed * 100003 + index
-                plan = planner.plan(start, target.tcp_pose, seed=plan_seed, target_object=target.target_object)
+                plan = planner.plan(start, target.tcp_pose, seed=plan_seed, target_object=target_object)
             except PlannerError as error:
                 times_ms.append((time.perf_counter() - began) * 1e3)
                 failures[type(error).__name__] = failures.get(type(error).__name__, 0) + 1
+                if progress:
+                    progress(index + 1, len(targets))
                 continue
             times_ms.append((time.perf_counter() - began) * 1e3)
             durations.append(plan.trajectory.duration_s)
             ratios.append(max(limit_ratios(plan.timed).values()))
+            log.target_index = index
             for q in [*plan.trajectory.positions[1:], *[plan.trajectory.positions[-1]] * SETTLE_STEPS]:
                 robot.command_joints(q)
                 robot.step()
-                contacts |= {(index, *pair) for pair in robot_scene_contacts(robot.model, robot.data)}
             if progress:
                 progress(index + 1, len(targets))
     finally:
         robot.close()
     home = np.array(SimConfig().home_joints)
-    impossible = _time_impossible(planner, impossible_requests(planner, objects, home, rng, impossible_per_kind))
+    tested = perceived_planners.untargeted if perceived_planners is not None else oracle
+    impossible = _time_impossible(tested, impossible_requests(tested, objects, home, rng, impossible_per_kind))
     successes = len(durations)
     return PlannerBenchReport(
+        scene=scene,
         n=len(targets),
         success_rate=successes / len(targets),
         median_ms=float(np.median(times_ms)),
         p95_ms=float(np.percentile(times_ms, 95)),
         mean_duration_s=float(np.mean(durations)) if durations else 0.0,
         max_limit_ratio=float(max(ratios)) if ratios else 0.0,
-        unintended_contacts=len(contacts),
+        unintended_contacts=len(log.contacts),
         failures=failures,
         impossible=impossible,
+        perception_ms=perception_ms,
     )

@@ -16,12 +16,12 @@ import numpy as np
 from v2f.runtime.robot import Observation
 
 if TYPE_CHECKING:
-    from planner import Obstacle, RobotModel
+    from planner import RobotModel, SceneObstacle
 
 
 @dataclass(frozen=True)
 class PlanningScene:
-    obstacles: tuple[Obstacle, ...]
+    obstacles: tuple[SceneObstacle, ...]  # primitives and height fields, base frame
     target: str | None  # the obstacle being approached (it gets the planner's smaller target margin)
     source: str  # "perceived" or "oracle", for logs and reports
 

@@ -22,6 +22,7 @@ TOOLS = ("pusher", "eraser", "gripper")
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 7))
 TOOL_PREFIX = "tool/"  # names from a tool file appear as tool/tcp, tool/face, tool/gripper, ...
 TCP_SITE = TOOL_PREFIX + "tcp"
+ARM_ROOT_BODY = "link_base"  # the arm's root body (assets/xarm6.xml): the tool and sensor hang below it
 
 # Scene collision classes (see xarm6.xml): the scene touches the robot and itself.
 SCENE_CONTYPE, SCENE_CONAFFINITY = 1, 3

@@ -83,6 +83,9 @@ class SimRobot:
         w = config.world
         self.cameras = CameraRig(self.model, w.image_width, w.image_height) if config.render else None
         self._kinematics: RobotModel | None = None
+        # Called after every physics substep with (model, data): for checks that must see each 600 Hz state
+        # (the planner benchmark's contact count), not only the state at the control rate.
+        self.on_substep: Callable[[mujoco.MjModel, mujoco.MjData], None] | None = None
         self.reset(seed=0)
 
     def _find(self, kind: mujoco.mjtObj, name: str) -> int | None:
@@ -170,6 +173,8 @@ class SimRobot:
             mujoco.mj_step1(self.model, self.data)
             self.data.ctrl[self.arm_actuators] = self.controller.torques(self.data)
             mujoco.mj_step2(self.model, self.data)
+            if self.on_substep is not None:
+                self.on_substep(self.model, self.data)
         mujoco.mj_forward(self.model, self.data)  # sensors and kinematics at the new time
         self.ft.sample(self.data)
 
