@@ -30,27 +30,52 @@ def _trial_bar(trials: int, description: str):
 
 
 def _eval_policy(args: argparse.Namespace) -> int:
-    from contact_policy.policy import ForceFlowPolicy
-    from v2f.evaluation.policy_eval import evaluate_policy
+    from v2f.errors import ConfigError
+    from v2f.evaluation.policy_eval import blind_factory, evaluate_controller, evaluate_policy, sweep_blind_depth
 
-    bar, tick = _trial_bar(args.trials, f"eval {args.task}")
+    extra: dict = {"controller": args.controller}
+    if args.controller == "policy":
+        if args.checkpoint is None:
+            raise ConfigError(
+                "v2f eval policy needs --checkpoint DIR (or --controller blind for the wrench-blind baseline)"
+            )
+        from contact_policy.policy import ForceFlowPolicy
 
-    report = evaluate_policy(
-        lambda: ForceFlowPolicy.from_checkpoint(args.checkpoint, device=args.device, compile=args.compile),
-        args.task,
-        args.trials,
-        seed=args.seed,
-        region=args.region,
-        variant=args.variant,
-        on_trial=tick,
-    )
+        bar, tick = _trial_bar(args.trials, f"eval {args.task}")
+        report = evaluate_policy(
+            lambda: ForceFlowPolicy.from_checkpoint(args.checkpoint, device=args.device, compile=args.compile),
+            args.task,
+            args.trials,
+            seed=args.seed,
+            region=args.region,
+            variant=args.variant,
+            on_trial=tick,
+        )
+    else:
+        if args.blind_depth_mm is not None:
+            depth = args.blind_depth_mm / 1000.0
+            if not 0 < depth < 0.2:
+                raise ConfigError(f"--blind-depth-mm must be in (0, 200), got {args.blind_depth_mm}")
+        else:
+            print(f"[eval policy] sweeping the blind depth on {args.sweep_scenes} training scenes", file=sys.stderr)
+            depth, rates = sweep_blind_depth(
+                args.task,
+                args.sweep_scenes,
+                on_depth=lambda d, r: print(f"  depth {1000 * d:.0f} mm: {100 * r:.0f} %", file=sys.stderr),
+            )
+            extra["sweep"] = {f"{1000 * d:.0f}": r for d, r in rates.items()}
+        extra["blind_depth_mm"] = round(1000 * depth, 1)
+        bar, tick = _trial_bar(args.trials, f"eval blind {args.task}")
+        report = evaluate_controller(
+            blind_factory(depth), args.task, args.trials, args.seed, args.region, args.variant, tick, render=False
+        )
     bar.close()
-    figures = report.to_json()
+    figures = {**report.to_json(), "region": args.region, "variant": args.variant, **extra}
     if args.json:
         print_json(figures)
     print(
-        f"{args.task}: success {100 * report.success_rate:.0f} % over {report.trials} trials, force cost "
-        f"{report.force_cost_n:.2f} N",
+        f"{args.task} ({args.controller}): success {100 * report.success_rate:.0f} % over {report.trials} trials, "
+        f"force cost {report.force_cost_n:.2f} N",
         file=sys.stderr,
     )
     return 0
@@ -125,7 +150,16 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     system.set_defaults(handler=_eval_system)
 
     policy = groups["eval"].add_parser("policy", help="a trained contact policy, closed loop from the handover pose")
-    policy.add_argument("--checkpoint", required=True, help="directory written by `v2f train policy`")
+    policy.add_argument("--checkpoint", default=None, help="directory written by `v2f train policy`")
+    policy.add_argument(
+        "--controller",
+        default="policy",
+        choices=("policy", "blind"),
+        help="the checkpoint's policy, or the wrench-blind baseline (stamp, press): one fixed push along the normal "
+        "from the same handover, its depth swept on training scenes",
+    )
+    policy.add_argument("--blind-depth-mm", type=float, default=None, help="the blind push's depth (default: swept)")
+    policy.add_argument("--sweep-scenes", type=int, default=6, help="training scenes the blind depth is chosen on")
     policy.add_argument("--task", required=True, choices=TASK_NAMES)
     policy.add_argument("--trials", type=int, default=20)
     policy.add_argument("--seed", type=int, default=10_000, help="scene seed of the first trial (then +1, ...)")

@@ -1,4 +1,6 @@
-"""The six tasks: seeded sampling, the region split, success criteria both ways, and why force matters."""
+"""The six tasks: seeded sampling, the region split, success criteria both ways, the wrench-blind baseline."""
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -9,7 +11,7 @@ from v2f.geometry import Pose
 from v2f.sim.episode import run_episode
 from v2f.sim.robot import SimConfig
 from v2f.sim.tasks import REGIONS, TASK_NAMES, make_expert, make_task
-from v2f.sim.tasks.baselines import ApproachOnly, FixedHeightController
+from v2f.sim.tasks.baselines import ApproachOnly, BlindRelativeDepth
 from v2f.sim.tasks.expert import hold
 
 FAST = SimConfig(render=False)
@@ -44,33 +46,39 @@ def test_expert_succeeds_and_approach_only_fails(name):
 def test_stamp_crushing_the_paper_fails():
     task = make_task("stamp")
     instance = task.sample(2)
-    crush = FixedHeightController(instance, np.random.default_rng(0), height_m=float(instance.keypoint[2]) - 0.04)
+    crush = BlindRelativeDepth(instance, np.random.default_rng(0), depth_m=0.08)  # 45 mm past the paper
     episode = run_episode(task, instance, crush, FAST)
     assert episode.summary["peak_force_n"] > 40.0 and not episode.success
 
 
-def _fixed_height_success(name: str, seeds: range) -> float:
-    """Success of the best single terminal height, i.e. a vision-only policy's mean behaviour."""
-    task = make_task(name)
-    instances = [task.sample(seed, "train") for seed in seeds]
-    # The height that would press a median target just right: what regressing to the mean gives.
-    press_depth = 15.0 / 2000.0 if name == "stamp" else 0.02
-    height = float(np.median([inst.keypoint[2] for inst in instances])) - press_depth
-    wins = [
-        run_episode(task, inst, FixedHeightController(inst, np.random.default_rng(0), height), FAST).success
-        for inst in instances
-    ]
-    return float(np.mean(wins))
+class NoisyWrench:
+    """Hands `inner` every observation with its wrench replaced by noise of 50 N."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.rng = inner, np.random.default_rng(1)
+
+    @property
+    def done(self):
+        return self.inner.done
+
+    @property
+    def handover_step(self):
+        return self.inner.handover_step
+
+    def act(self, obs):
+        return self.inner.act(dataclasses.replace(obs, wrench_tcp=self.rng.normal(0, 50, 6)))
 
 
-@pytest.mark.parametrize("name", ["stamp", "press"])
-def test_a_fixed_descent_height_fails_where_force_feedback_succeeds(name):
-    seeds = range(12)
-    # Stacks vary continuously, so one height fits almost none; of the three bottles one may fit.
-    assert _fixed_height_success(name, seeds) <= (0.35 if name == "stamp" else 0.6)
-    task = make_task(name)
-    expert_wins = [run_episode(task, task.sample(s), make_expert(task.sample(s), s), FAST).success for s in seeds]
-    assert np.mean(expert_wins) >= 0.9
+def test_the_blind_baseline_never_reads_the_wrench():
+    task = make_task("press")
+    instance = task.sample(3)
+
+    def commands(controller) -> np.ndarray:
+        return run_episode(task, instance, controller, FAST, max_seconds=6).array("target_pose")
+
+    plain = commands(BlindRelativeDepth(instance, np.random.default_rng(0), depth_m=0.05))
+    noisy = commands(NoisyWrench(BlindRelativeDepth(instance, np.random.default_rng(0), depth_m=0.05)))
+    np.testing.assert_array_equal(plain, noisy)
 
 
 def test_keypoints_are_visible_in_the_fixed_camera():

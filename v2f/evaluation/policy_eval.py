@@ -13,11 +13,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from v2f.errors import ConfigError
+from v2f.runtime.loop import Controller
 from v2f.runtime.policy import PolicyController
 from v2f.runtime.robot import Command, Observation
 from v2f.sim.episode import EpisodeRecord, run_episode
 from v2f.sim.robot import SimConfig
-from v2f.sim.tasks import make_expert, make_task
+from v2f.sim.tasks import TaskInstance, make_expert, make_task
+from v2f.sim.tasks.baselines import BlindRelativeDepth
 from v2f.sim.tasks.expert import Expert, Script
 
 
@@ -96,24 +99,32 @@ class PolicyEvalReport:
         }
 
 
-def evaluate_policy(
-    policy_factory: Callable[[], object],
+ControllerFactory = Callable[[TaskInstance, int], Controller]  # (scene, trial seed) -> a fresh controller
+
+
+def evaluate_controller(
+    make_controller: ControllerFactory,
     task_name: str,
     trials: int,
     seed: int = 10_000,
     region: str = "train",
     variant: str = "seen",
     on_trial: Callable[[dict], None] = lambda _: None,
+    render: bool = True,
 ) -> PolicyEvalReport:
-    """Run `trials` seeded episodes with the policy after the expert's approach; compare to the expert."""
+    """Run `trials` seeded episodes with a fresh controller each; compare each to the expert on its scene.
+    `render=False` skips the cameras, for controllers that read no images."""
     task = make_task(task_name)
-    policy = policy_factory()
     report = PolicyEvalReport(task_name, 0, 0)
     for k in range(trials):
         instance = task.sample(seed + k, region, variant)
-        controller = PolicyAfterHandover(instance, np.random.default_rng([seed + k, 11]), policy, task.approach_gripper)
         episode: EpisodeRecord = run_episode(
-            task, instance, controller, SimConfig(), record=False, stop_on_success=True
+            task,
+            instance,
+            make_controller(instance, seed + k),
+            SimConfig(render=render),
+            record=False,
+            stop_on_success=True,
         )
         reference = expert_force_statistic(task, instance, seed + k)
         trial = trial_record(
@@ -127,11 +138,65 @@ def evaluate_policy(
     return report
 
 
+def evaluate_policy(
+    policy_factory: Callable[[], object],
+    task_name: str,
+    trials: int,
+    seed: int = 10_000,
+    region: str = "train",
+    variant: str = "seen",
+    on_trial: Callable[[dict], None] = lambda _: None,
+) -> PolicyEvalReport:
+    """Run `trials` seeded episodes with the policy after the expert's approach; compare to the expert."""
+    task = make_task(task_name)
+    policy = policy_factory()
+
+    def make(instance: TaskInstance, trial_seed: int) -> Controller:
+        return PolicyAfterHandover(instance, np.random.default_rng([trial_seed, 11]), policy, task.approach_gripper)
+
+    return evaluate_controller(make, task_name, trials, seed, region, variant, on_trial)
+
+
+BLIND_TASKS = ("stamp", "press")  # the tasks whose contact phase is one push along the normal
+BLIND_DEPTHS_M = tuple(np.round(np.arange(0.020, 0.0801, 0.005), 3))  # beyond the 35 mm standoff, and past it
+SWEEP_SEED = 0  # the sweep's training scenes are seeds 0, 1, ... of the train region (the collect seeds)
+
+
+def blind_factory(depth_m: float) -> ControllerFactory:
+    def make(instance: TaskInstance, trial_seed: int) -> Controller:
+        return BlindRelativeDepth(instance, np.random.default_rng([trial_seed, 11]), depth_m)
+
+    return make
+
+
+def sweep_blind_depth(
+    task_name: str, scenes: int = 6, depths_m: tuple[float, ...] = BLIND_DEPTHS_M, on_depth=lambda *_: None
+) -> tuple[float, dict[float, float]]:
+    """The blind script's one depth, chosen on `scenes` training scenes: the most successes, then the
+    smaller depth. Returns it and every depth's success rate."""
+    if task_name not in BLIND_TASKS:
+        raise ConfigError(
+            f"the blind baseline is defined for {', '.join(BLIND_TASKS)} (one push along the normal); "
+            f"{task_name!r} needs a contact motion of its own"
+        )
+    rates = {}
+    for depth in depths_m:
+        report = evaluate_controller(blind_factory(depth), task_name, scenes, SWEEP_SEED, render=False)
+        rates[float(depth)] = report.success_rate
+        on_depth(float(depth), rates[float(depth)])
+    best = max(rates, key=lambda d: (rates[d], -d))
+    return best, rates
+
+
 __all__ = [
+    "BLIND_TASKS",
     "PolicyAfterHandover",
     "PolicyEvalReport",
+    "blind_factory",
+    "evaluate_controller",
     "evaluate_policy",
     "expert_force_statistic",
     "policy_chunks",
+    "sweep_blind_depth",
     "trial_record",
 ]

@@ -1,8 +1,8 @@
 """Non-expert controllers used as baselines and in tests: they show what force is needed for.
 
-`FixedHeightController` is the vision-only heuristic of the paper's analysis: it reaches the
-target seen in the image and descends to one terminal height chosen for the whole task, which is
-what a policy that cannot feel converges to. `ApproachOnly` stops at the handover pose.
+`BlindRelativeDepth` is what a policy that cannot feel converges to (the paper's "mean terminal
+height"), stated fairly: from the same handover a policy gets, one stroke of a fixed depth along
+the inward normal, chosen for the whole task. `ApproachOnly` stops at the handover pose.
 """
 
 from __future__ import annotations
@@ -23,19 +23,29 @@ class ApproachOnly(Expert):
         yield from hold(goal, 30)
 
 
-class FixedHeightController(Expert):
-    """Descend above the (visually known) target to a fixed tcp height, hold, lift."""
+class BlindRelativeDepth(Expert):
+    """The fair wrench-blind baseline: the handover a policy gets, then one fixed move along the
+    inward normal, a hold, and back. It never reads the wrench.
+
+    The depth is relative to the handover pose (the frame a policy works in), so what it tests is
+    exactly what a policy that ignores force could learn: one stroke for every scene. Pick the
+    depth by a sweep on training scenes (`v2f.evaluation.policy_eval.sweep_blind_depth`).
+    """
+
+    SPEED_M_S = 0.02
+    HOLD_S = 0.6
 
     def __init__(
-        self, instance: TaskInstance, rng: np.random.Generator, height_m: float, config: ExpertConfig | None = None
+        self, instance: TaskInstance, rng: np.random.Generator, depth_m: float, config: ExpertConfig | None = None
     ) -> None:
         super().__init__(instance, rng, config)
-        self.height_m = height_m
+        self.depth_m = depth_m
 
     def script(self, obs: Observation) -> Script:
-        start = yield from self.approach(obs)
-        bottom = Pose(np.array([*start.position[:2], self.height_m]), start.quaternion)
-        yield from move(start, bottom, 0.03)
-        yield from hold(bottom, 30)
-        yield from move(bottom, start, 0.05)
-        yield from hold(start, 10)
+        normal = self.instance.normal / np.linalg.norm(self.instance.normal)
+        handover = yield from self.approach(obs)
+        bottom = Pose(handover.position - normal * self.depth_m, handover.quaternion)
+        yield from move(handover, bottom, self.SPEED_M_S)
+        yield from hold(bottom, int(round(self.HOLD_S * 30)))
+        yield from move(bottom, handover, self.SPEED_M_S)
+        yield from hold(handover, 10)
