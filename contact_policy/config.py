@@ -144,9 +144,9 @@ class Preset:
     description: str = ""
 
 
-# The sim preset's vision path was chosen by measurement (scripts/measure_sim_vision.py, docs/contact_policy.md):
-# two ResNet-18s cost ~2.7 s per training step even at 96x128, while a 4-stage convnet at 96x128 per view
-# keeps a whole training step (batch 32) at 0.36 s on 2 cores (6k steps: ~36 min).
+# The sim preset's vision path was chosen by measurement (scripts/measure_sim_vision.py, docs/results.md):
+# two ResNet-18s make a training step several times slower even at 96x128, while a 4-stage convnet at
+# 96x128 per view keeps a whole training step (batch 32) short enough for 6k steps on 2 cores.
 PRESETS: dict[str, Preset] = {
     "paper": Preset(
         ForceFlowConfig(),

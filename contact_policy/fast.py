@@ -143,8 +143,8 @@ class _EulerStep(nn.Module):
             shift1, scale1, gate1, shift3, scale3, gate3 = mods[i]
             a = F.layer_norm(h, (d,), eps=1e-6) * (1 + scale1) + shift1
             q, k, v = self.qkv[i](a.to(dt)).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
-            # The fused kernel: written out, the two 64 x 64 bf16 products are extern calls of ~50 us
-            # fixed cost each plus copies to make q, k, v contiguous (measured 0.80x the time with SDPA).
+            # The fused kernel: written out, the two 64 x 64 bf16 products are extern calls with a fixed
+            # cost each plus copies to make q, k, v contiguous; SDPA measured faster (docs/results.md).
             y = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(b, n, d)
             h = h + gate1 * self.proj[i](y).float()
             z = F.layer_norm(h, (d,), eps=1e-6)
@@ -197,8 +197,9 @@ class FastSampler:
 
     def _compile(self, device: torch.device) -> None:
         # The weights of this private copy never change, so dynamo need not guard on the modules' state:
-        # that guard check alone cost ~0.5 ms per call at 20 calls a chunk. Each sampler compiles its own
-        # copy of the code (see `_private_method`), so no other sampler can hit its frozen graphs.
+        # that guard check alone was a measurable share of a call, at 20 calls a chunk (docs/results.md).
+        # Each sampler compiles its own copy of the code (see `_private_method`), so no other sampler can
+        # hit its frozen graphs.
         options = {"guard_filter_fn": torch.compiler.skip_guard_on_all_nn_modules_unsafe}
         self._cpu = device.type == "cpu"
         step = torch.compile(_private_method(self.step.forward), dynamic=False, options=options)
@@ -211,10 +212,10 @@ class FastSampler:
 
         `freezing` treats the weights as constants, so they are prepacked (AMX bf16 on this CPU) and
         constant subexpressions fold; `cpp_wrapper` drives the kernels of a graph from C++ instead of Python
-        (measured: 114 -> 72 ms for a 4-block DiT chunk); `max_autotune` with the C++ GEMM template times
-        each linear against oneDNN once at compile time and keeps the faster, mostly the template's AMX
-        micro-kernels with the bias and activation fused in (0.75x the sampling time at 64 rows on 2 threads;
-        compiling takes ~40 s longer). All are global settings, patched only for our calls.
+        (measured faster, docs/results.md); `max_autotune` with the C++ GEMM template times each linear
+        against oneDNN once at compile time and keeps the faster, mostly the template's AMX micro-kernels
+        with the bias and activation fused in (faster sampling at 64 rows on 2 threads, for a longer
+        compile; docs/results.md). All are global settings, patched only for our calls.
         """
         if not self._cpu:
             return contextlib.nullcontext()

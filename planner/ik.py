@@ -5,7 +5,7 @@ generator. Every seed that converges gives a candidate; candidates are moved by 
 towards the current configuration where the limits allow (joints with a +-2 pi range reach the
 same pose at q and q +- 2 pi). Once one candidate is collision-free, a few more seeds look for a
 nearer one, and the nearest (L1 joint distance) is returned. A seed that stops making progress
-(stuck on a joint limit) is abandoned early, so an unreachable pose fails in about 0.1 s.
+(stuck on a joint limit) is abandoned early, so an unreachable pose fails quickly (docs/results.md).
 """
 
 from __future__ import annotations

@@ -110,8 +110,8 @@ class InstructionEncoder(nn.Module):
     Each head learns which words matter to it, so filler words of an unseen phrasing weigh
     little; several heads, each starting as a plain mean, keep one kind of word (the task's
     noun, which tells tasks apart early in training) from drowning another (the colour, which
-    only tells objects apart later): a single softmax head trained on the six tasks put 1 to 9 %
-    of its weight on the colour word and never learnt it.
+    only tells objects apart later): a single softmax head trained on the six tasks put little
+    of its weight on the colour word and never learnt it (docs/results.md).
     """
 
     HEADS = 4

@@ -77,7 +77,7 @@ class EvalRequest:
     device: str = "cpu"
     seconds: float | None = None  # interaction time limit; default: the task's episode time
     fast: bool = True  # the restructured bf16 sampler (False: the plain fp32 one)
-    compile: bool = False  # torch.compile it: 40-90 s once per process, worth it only after ~1000 chunks
+    compile: bool = False  # torch.compile it: costly once per process, repaid only over many chunks (docs/results.md)
 
     @property
     def mode(self) -> str:

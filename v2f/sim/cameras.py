@@ -9,7 +9,7 @@ import numpy as np
 from mujoco import gl_context
 
 # Triton (pulled in by torch and torchvision) bundles its own LLVM, which segfaults when it is
-# loaded after Mesa's llvmpipe has started; so load it first when it is installed (about 0.2 s).
+# loaded after Mesa's llvmpipe has started; so load it first when it is installed (a small one-off cost).
 if importlib.util.find_spec("triton") is not None:
     import triton  # noqa: F401
 
@@ -48,9 +48,9 @@ class CameraRig:
     Hand-rolled on MuJoCo's low-level API instead of `mujoco.Renderer` because that class reads
     either colour or depth per render, and an RGB-D frame is most of the simulation's cost on a
     CPU (llvmpipe). Two render contexts share one GL context: RGB-D frames use 4x multisampling,
-    because without it Mesa's depth values are off by up to ~2 mm at 1 m (measured against ray
-    casts), and colour-only frames skip it, which halves their cost. Shadows and reflections are
-    off: about 10x cheaper and not needed here.
+    because without it Mesa's depth values are off (measured against ray casts), and colour-only
+    frames skip it, which makes them cheaper. Shadows and reflections are off: much cheaper and not
+    needed here (the figures: docs/results.md).
     """
 
     DEPTH_SAMPLES = 4

@@ -112,7 +112,7 @@ def build_world_spec(config: WorldConfig) -> mujoco.MjSpec:
     spec.visual.global_.offheight = max(480, config.image_height)
     spec.visual.quality.shadowsize = 0
     # Coarser tessellation of round shapes (MuJoCo's default is 28 x 16): at 320x240 the
-    # difference is invisible and CPU rendering gets ~25% faster.
+    # difference is invisible and CPU rendering gets faster (docs/results.md).
     spec.visual.quality.numslices = 16
     spec.visual.quality.numstacks = 8
     spec.visual.map.znear = 0.01
