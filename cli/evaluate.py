@@ -51,6 +51,13 @@ def _eval_policy(args: argparse.Namespace) -> int:
             variant=args.variant,
             on_trial=tick,
         )
+    elif args.controller == "expert":
+        from v2f.sim.tasks import make_expert
+
+        bar, tick = _trial_bar(args.trials, f"eval expert {args.task}")
+        report = evaluate_controller(
+            make_expert, args.task, args.trials, args.seed, args.region, args.variant, tick, render=False
+        )
     else:
         if args.blind_depth_mm is not None:
             depth = args.blind_depth_mm / 1000.0
@@ -154,9 +161,9 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     policy.add_argument(
         "--controller",
         default="policy",
-        choices=("policy", "blind"),
-        help="the checkpoint's policy, or the wrench-blind baseline (stamp, press): one fixed push along the normal "
-        "from the same handover, its depth swept on training scenes",
+        choices=("policy", "blind", "expert"),
+        help="the checkpoint's policy; the wrench-blind baseline (stamp, press): one fixed push along the normal "
+        "from the same handover, its depth swept on training scenes; or the scripted expert (the reference)",
     )
     policy.add_argument("--blind-depth-mm", type=float, default=None, help="the blind push's depth (default: swept)")
     policy.add_argument("--sweep-scenes", type=int, default=6, help="training scenes the blind depth is chosen on")

@@ -106,12 +106,12 @@ class RobotContract:
         if not self.deterministic_reset:
             pytest.skip("this robot cannot reproduce an episode from a seed")
         first = [robot.reset(seed=7)]
-        robot.command_tcp_pose(Pose(first[0].tcp_pose.position + [0, 0, 0.01], first[0].tcp_pose.quaternion))
+        robot.command_tcp_pose(Pose([*first[0].tcp_pose.position, 0, 0, 0.01], first[0].tcp_pose.quaternion))
         for _ in range(5):
             robot.step()
             first.append(robot.observe())
         second = [robot.reset(seed=7)]
-        robot.command_tcp_pose(Pose(second[0].tcp_pose.position + [0, 0, 0.01], second[0].tcp_pose.quaternion))
+        robot.command_tcp_pose(Pose([*second[0].tcp_pose.position, 0, 0, 0.01], second[0].tcp_pose.quaternion))
         for _ in range(5):
             robot.step()
             second.append(robot.observe())
@@ -187,7 +187,7 @@ class RobotContract:
 
     def test_tare_zeroes_the_wrench_at_rest(self, robot):
         pose = robot.observe().tcp_pose
-        robot.command_tcp_pose(Pose(pose.position + [0, 0, 0.02], pose.quaternion))
+        robot.command_tcp_pose(Pose([*pose.position, 0, 0, 0.02], pose.quaternion))
         for _ in range(int(self.settle_s * robot.control_hz)):
             robot.step()
         robot.tare()

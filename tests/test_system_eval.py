@@ -12,7 +12,7 @@ from contact_policy.checkpoint import Checkpoint, save_checkpoint
 from contact_policy.model import ForceFlow
 from contact_policy.normalizer import MinMax, Normalizer
 from v2f.errors import ConfigError
-from v2f.evaluation.system_eval import EvalRequest, evaluate_system, markdown_table, reason_kind
+from v2f.evaluation.system_eval import EvalRequest, evaluate_system, markdown_table, reason_kind, wilson_interval
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -70,7 +70,9 @@ def test_both_arms_run_and_workers_do_not_change_the_figures(policies):
     ).to_json()
     assert alone["arm"] == "policy_alone" and alone["trials"] == 1 and alone["success_rate"] == 0.0
     table = markdown_table([one, alone])
-    assert "| press | ood | forceflow+v2f | 0 % |" in table and "| press | ood | policy_alone | 0 % |" in table
+    assert "| press | ood | forceflow+v2f | perceived | 0 % | 0-66 % |" in table  # Wilson interval of 0/2
+    assert "| press | ood | policy_alone | - | 0 % | 0-79 % |" in table
+    assert one["scene"] == "perceived" and alone["scene"] is None
 
 
 def test_an_arm_refuses_a_policy_of_the_other_mode(policies):
@@ -129,3 +131,11 @@ def test_spatial_ood_script_tabulates_written_reports_and_refuses_other_regions(
         text=True,
     )
     assert refused.returncode != 0 and "ood" in refused.stderr
+
+
+@pytest.mark.parametrize(
+    ("successes", "trials", "expected"),
+    [(0, 20, (0.0, 0.161)), (20, 20, (0.839, 1.0)), (10, 20, (0.299, 0.701)), (16, 20, (0.584, 0.919))],
+)
+def test_success_intervals_are_wilson_intervals(successes, trials, expected):
+    assert wilson_interval(successes, trials) == pytest.approx(expected, abs=1e-3)

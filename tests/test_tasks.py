@@ -8,6 +8,7 @@ import pytest
 from pointing.deprojection import project_points
 from v2f.errors import ConfigError
 from v2f.geometry import Pose
+from v2f.runtime.robot import Command
 from v2f.sim.episode import run_episode
 from v2f.sim.robot import SimConfig
 from v2f.sim.tasks import REGIONS, TASK_NAMES, make_expert, make_task
@@ -149,3 +150,24 @@ def test_scene_records_ask_for_distractors_of_the_own_region_by_colour(tmp_path)
     for record in (target, *others):
         point = record.points[0]
         assert record.mask[int(round(point.v)), int(round(point.u))], record.instruction  # the point is on it
+
+
+class Sinker(ApproachOnly):
+    """From the handover, keeps sinking into the work at 1 cm/s and never lifts."""
+
+    def script(self, obs):
+        goal = yield from self.approach(obs)
+        normal = self.instance.normal / np.linalg.norm(self.instance.normal)
+        for k in range(1, 10_000):
+            yield Command(Pose(goal.position - normal * 0.01 * k / 30, goal.quaternion))
+
+
+@pytest.mark.parametrize("name", ["stamp", "clean_whiteboard"])
+def test_an_episode_is_judged_whole_a_tool_that_never_lifts_fails(name):
+    """Passing through the success window on the way down is not success: the task's whole cycle is."""
+    task = make_task(name)
+    instance = task.sample(1)
+    episode = run_episode(task, instance, Sinker(instance, np.random.default_rng(0)), FAST, stop_on_success=True)
+    assert not episode.success and episode.summary["lifted"] == 0.0, episode.summary
+    expert = run_episode(task, instance, make_expert(instance, 1), FAST, stop_on_success=True)
+    assert expert.success and expert.summary["lifted"] == 1.0

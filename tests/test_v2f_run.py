@@ -9,7 +9,7 @@ from contact_policy.policy import Chunk
 from pointing.errors import NoPointError
 from pointing.records import Pixel
 from v2f.errors import ConfigError
-from v2f.runtime.handover import V2FConfig, V2FEpisode, task_from_instruction
+from v2f.runtime.handover import V2FConfig, task_from_instruction
 from v2f.sim.episode import run_v2f
 from v2f.sim.tasks import make_task
 

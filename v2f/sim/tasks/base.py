@@ -100,6 +100,27 @@ class TaskInstance:
         return WorldConfig(tool=self.tool, objects=self.objects)
 
 
+# Whole-episode judging: a task that ends by leaving the work (stamp, cleaning) has succeeded only
+# once the tool is off it again: the sensed force below RELEASE_N for RELEASE_STEPS control steps
+# after the work was done. Until then its force limits still count.
+RELEASE_N = 1.0
+RELEASE_STEPS = 5
+
+
+class ReleaseWatch:
+    """Latches `released` once the force has stayed below RELEASE_N for RELEASE_STEPS steps after `done`."""
+
+    def __init__(self) -> None:
+        self.quiet_steps = 0
+        self.released = False
+
+    def update(self, done: bool, wrench_tcp: np.ndarray) -> None:
+        if not done or self.released:
+            return
+        self.quiet_steps = self.quiet_steps + 1 if np.linalg.norm(wrench_tcp[:3]) < RELEASE_N else 0
+        self.released = self.quiet_steps >= RELEASE_STEPS
+
+
 class Monitor(ABC):
     """Watches one episode's ground truth at every control step and judges success."""
 

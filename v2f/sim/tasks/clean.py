@@ -18,6 +18,7 @@ from v2f.sim.tasks.base import (
     COLOURS,
     REGIONS,
     Monitor,
+    ReleaseWatch,
     Task,
     TaskInstance,
     distractor,
@@ -49,7 +50,8 @@ def _sample_eraser(rng: np.random.Generator, variant: str) -> dict[str, float]:
 
 
 class CleanMonitor(Monitor):
-    """Success: at least 95 % of the marks wiped with enough normal force."""
+    """Success: at least 95 % of the marks wiped with enough normal force, then the pad lifted off the
+    surface, never above the force limit in the whole episode."""
 
     def __init__(self, model: mujoco.MjModel, instance: TaskInstance) -> None:
         super().__init__(model, instance)
@@ -58,9 +60,11 @@ class CleanMonitor(Monitor):
         self.surface = {model.geom(name).id for name in instance.target_geoms if not name.startswith("mark")}
         self.pad = model.geom("tool/pad").id
         self.peak_force = 0.0
+        self.release = ReleaseWatch()
 
     def update(self, data: mujoco.MjData, wrench_tcp: np.ndarray) -> None:
         self.peak_force = max(self.peak_force, float(np.linalg.norm(wrench_tcp[:3])))
+        self.release.update(self.cleaned.mean() >= CLEANED_FRACTION, wrench_tcp)
         force = 0.0
         for i in range(data.ncon):
             contact = data.contact[i]
@@ -82,11 +86,17 @@ class CleanMonitor(Monitor):
 
     def success(self) -> bool:
         return bool(
-            self.cleaned.mean() >= CLEANED_FRACTION and self.peak_force <= self.instance.physical["force_limit_n"]
+            self.cleaned.mean() >= CLEANED_FRACTION
+            and self.release.released
+            and self.peak_force <= self.instance.physical["force_limit_n"]
         )
 
     def summary(self) -> dict[str, float]:
-        return {"cleaned_fraction": float(self.cleaned.mean()), "peak_force_n": self.peak_force}
+        return {
+            "cleaned_fraction": float(self.cleaned.mean()),
+            "peak_force_n": self.peak_force,
+            "lifted": float(self.release.released),
+        }
 
 
 class CleanExpert(Expert):

@@ -17,6 +17,7 @@ from v2f.sim.tasks.base import (
     COLOURS,
     REGIONS,
     Monitor,
+    ReleaseWatch,
     Task,
     TaskInstance,
     distractor,
@@ -133,26 +134,33 @@ def _tray(name: str, x: float, y: float, colour: str, stack_height: float) -> li
 
 
 class StampMonitor(Monitor):
-    """Success: force on the paper inside the imprint window for long enough, never above crush."""
+    """Success: force on the paper inside the imprint window for long enough, then the stamp lifted off
+    the paper, never above crush in the whole episode."""
 
     def __init__(self, model: mujoco.MjModel, instance: TaskInstance) -> None:
         super().__init__(model, instance)
         self.in_window_steps = self.best_run = 0
         self.peak_force = 0.0
         self._steps_needed = int(np.ceil(IMPRINT_HOLD_S * 30))
+        self.release = ReleaseWatch()
 
     def update(self, data: mujoco.MjData, wrench_tcp: np.ndarray) -> None:
         force = float(np.linalg.norm(wrench_tcp[:3]))
-        self.peak_force = max(self.peak_force, force)
         lo, hi = IMPRINT_WINDOW_N
         self.in_window_steps = self.in_window_steps + 1 if lo <= force <= hi else 0
         self.best_run = max(self.best_run, self.in_window_steps)
+        self.peak_force = max(self.peak_force, force)
+        self.release.update(self.best_run >= self._steps_needed, wrench_tcp)
 
     def success(self) -> bool:
-        return self.best_run >= self._steps_needed and self.peak_force <= CRUSH_N
+        return self.best_run >= self._steps_needed and self.release.released and self.peak_force <= CRUSH_N
 
     def summary(self) -> dict[str, float]:
-        return {"imprint_s": self.best_run / 30.0, "peak_force_n": self.peak_force}
+        return {
+            "imprint_s": self.best_run / 30.0,
+            "peak_force_n": self.peak_force,
+            "lifted": float(self.release.released),
+        }
 
 
 class StampExpert(Expert):
