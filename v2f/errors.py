@@ -15,3 +15,7 @@ class CommandError(V2FError, ValueError):
 
 class PerceptionError(V2FError, ValueError):
     """A camera frame no scene can be perceived from: no valid depth, a mismatched camera, a target outside the view."""
+
+
+class TargetOutsideWorkspaceError(PerceptionError):
+    """The point to approach lies outside the perceived workspace: no scene is built for it."""

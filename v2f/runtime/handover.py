@@ -26,7 +26,7 @@ from planner import MotionPlanner, PlannerConfig
 from planner.errors import NoPathError, PlannerError, StartInCollisionError, TargetInCollisionError
 from pointing.deprojection import deproject_waypoint, flat_top
 from pointing.errors import PointingError
-from v2f.errors import ConfigError, V2FError
+from v2f.errors import ConfigError, TargetOutsideWorkspaceError, V2FError
 from v2f.geometry import Pose, tool_orientation
 from v2f.runtime.controllers import JointTrajectoryController, SettleController, SettleTolerances
 from v2f.runtime.loop import TIMEOUT_REASON, ControlLoop, ForceGuard, Judge, LoopOutcome, force_statistic
@@ -213,6 +213,8 @@ class V2FEpisode:
         kinematics = self.robot.kinematic_model()
         try:
             scene = self.scene.planning_scene(obs, position, kinematics)
+        except TargetOutsideWorkspaceError as error:
+            return self._fail(result, f"unreachable waypoint: {error}", began, Stage.APPROACH)
         except V2FError as error:
             return self._fail(result, f"no scene: {error}", began, Stage.APPROACH)
         try:

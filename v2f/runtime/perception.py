@@ -31,7 +31,7 @@ import pinocchio as pin
 
 from planner import HeightField, Obstacle, RobotModel
 from pointing.deprojection import depth_to_points
-from v2f.errors import ConfigError, PerceptionError
+from v2f.errors import ConfigError, PerceptionError, TargetOutsideWorkspaceError
 from v2f.runtime.robot import CameraInfo, Observation
 from v2f.runtime.scene import PlanningScene
 
@@ -153,7 +153,7 @@ class PerceivedScene:
         centres = height_map.cell_centres()
         near = np.linalg.norm(centres - point[:2], axis=-1) <= cfg.target_radius_m
         if not near.any():
-            raise PerceptionError(
+            raise TargetOutsideWorkspaceError(
                 f"target point {np.round(point, 3).tolist()} m is outside the perceived workspace "
                 f"x {cfg.workspace_x}, y {cfg.workspace_y}; point at something on the table or widen the workspace"
             )
