@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
+from cli.arguments import count, number, seed
 from cli.output import print_json
 
 if TYPE_CHECKING:
@@ -105,7 +106,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
 
     collect = commands.add_parser("collect", help="record scripted-expert demonstrations into a zarr store")
     collect.add_argument("--task", required=True, choices=TASK_NAMES)
-    collect.add_argument("--episodes", type=int, required=True)
+    collect.add_argument("--episodes", type=count(1), required=True)
     collect.add_argument("--region", default="train", choices=REGION_NAMES)
     collect.add_argument(
         "--variants",
@@ -114,11 +115,11 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
         choices=VARIANT_NAMES,
         help="physical variants: seen (training) or unseen (physical OOD)",
     )
-    collect.add_argument("--seed", type=int, default=0, help="scene seed of the first episode (then +1, +2, ...)")
+    collect.add_argument("--seed", type=seed, default=0, help="scene seed of the first episode (then +1, +2, ...)")
     collect.add_argument("--out", required=True, help="zarr store; appended to if it exists")
     collect.add_argument(
         "--handover-offset-mm",
-        type=float,
+        type=number(0.0, 20.0),
         default=3.0,
         help="std of the seeded handover perturbation (a pointing error), per axis",
     )
@@ -135,7 +136,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
 
     view = dataset.add_parser("view", help="write one episode to a Rerun recording")
     view.add_argument("path")
-    view.add_argument("--episode", type=int, default=0)
+    view.add_argument("--episode", type=count(0), default=0)
     view.add_argument("--out", default=None, help="output .rrd (default: <store>_episode<K>.rrd)")
     view.add_argument("--json", action="store_true")
     view.set_defaults(handler=_view)

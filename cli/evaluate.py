@@ -7,6 +7,7 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
+from cli.arguments import count, number, positive, seed
 from cli.output import add_compile_flag, print_json
 
 if TYPE_CHECKING:
@@ -61,8 +62,6 @@ def _eval_policy(args: argparse.Namespace) -> int:
     else:
         if args.blind_depth_mm is not None:
             depth = args.blind_depth_mm / 1000.0
-            if not 0 < depth < 0.2:
-                raise ConfigError(f"--blind-depth-mm must be in (0, 200), got {args.blind_depth_mm}")
         else:
             print(f"[eval policy] sweeping the blind depth on {args.sweep_scenes} training scenes", file=sys.stderr)
             depth, rates = sweep_blind_depth(
@@ -136,9 +135,9 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
         "--no-v2f, of a full-mode policy alone from the home pose; writes JSON and a markdown table."
     )
     system.add_argument("--task", choices=TASK_NAMES)
-    system.add_argument("--trials", type=int, default=20)
+    system.add_argument("--trials", type=count(1), default=20)
     system.add_argument("--region", default="ood", choices=REGION_NAMES)
-    system.add_argument("--seed", type=int, default=20_000, help="scene seed of the first trial (then +1, ...)")
+    system.add_argument("--seed", type=seed, default=20_000, help="scene seed of the first trial (then +1, ...)")
     system.add_argument("--no-v2f", action="store_true", help="the policy alone from the home pose (--mode full)")
     system.add_argument("--policy", default=None, help="checkpoint folder; default: models/policies/TASK[_full]")
     system.add_argument("--pointer", default=None, help="keypoint-head folder or 'oracle'; default: the shipped head")
@@ -148,8 +147,8 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
         choices=("perceived", "oracle"),
         help="the planner's obstacles: perceived from depth (default) or the simulator's exact geometry",
     )
-    system.add_argument("--seconds", type=float, default=None, help="interaction time limit (default: the task's)")
-    system.add_argument("--workers", type=int, default=1, help="parallel worker processes, one torch thread each")
+    system.add_argument("--seconds", type=positive, default=None, help="interaction time limit (default: the task's)")
+    system.add_argument("--workers", type=count(1), default=1, help="parallel worker processes, one torch thread each")
     system.add_argument("--out", default=None, help="JSON path (default runs/eval/TASK_REGION_ARM.json; .md beside)")
     system.add_argument("--device", default="cpu")
     add_compile_flag(system)
@@ -165,11 +164,16 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
         help="the checkpoint's policy; the wrench-blind baseline (stamp, press): one fixed push along the normal "
         "from the same handover, its depth swept on training scenes; or the scripted expert (the reference)",
     )
-    policy.add_argument("--blind-depth-mm", type=float, default=None, help="the blind push's depth (default: swept)")
-    policy.add_argument("--sweep-scenes", type=int, default=6, help="training scenes the blind depth is chosen on")
+    policy.add_argument(
+        "--blind-depth-mm",
+        type=number(0.0, 200.0, exclusive_minimum=True),
+        default=None,
+        help="the blind push's depth (default: swept)",
+    )
+    policy.add_argument("--sweep-scenes", type=count(1), default=6, help="training scenes the blind depth is chosen on")
     policy.add_argument("--task", required=True, choices=TASK_NAMES)
-    policy.add_argument("--trials", type=int, default=20)
-    policy.add_argument("--seed", type=int, default=10_000, help="scene seed of the first trial (then +1, ...)")
+    policy.add_argument("--trials", type=count(1), default=20)
+    policy.add_argument("--seed", type=seed, default=10_000, help="scene seed of the first trial (then +1, ...)")
     policy.add_argument("--region", default="train", choices=REGION_NAMES)
     policy.add_argument("--variants", dest="variant", default="seen", choices=VARIANT_NAMES)
     policy.add_argument("--device", default="cpu")

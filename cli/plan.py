@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from cli.arguments import count, finite, positive, seed
 from cli.output import print_json
 
 if TYPE_CHECKING:
@@ -96,8 +97,8 @@ def _bench(args: argparse.Namespace) -> int:
             print(f"{key:22s} {shown}{target}", file=sys.stderr)
     if report.perception_ms is not None:
         print(f"perceived the scene from one fixed-camera frame in {report.perception_ms:.0f} ms", file=sys.stderr)
-    for reason, count in sorted(report.failures.items()):
-        print(f"failed plans: {count} x {reason}", file=sys.stderr)
+    for reason, failures in sorted(report.failures.items()):
+        print(f"failed plans: {failures} x {reason}", file=sys.stderr)
     for kind, (slowest_ms, wrong) in report.impossible.items():
         print(f"impossible {kind:20s} slowest failure {slowest_ms:7.1f} ms, wrong error: {wrong}", file=sys.stderr)
     unmet = report.unmet()
@@ -114,18 +115,18 @@ def _add_planner_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tool", default="pusher", help="pusher | eraser | gripper (default: %(default)s)")
     parser.add_argument("--preset", default="default", help="planner margins: default | careful")
     parser.add_argument("--planner", default="RRTConnect", help="OMPL planner: RRTConnect, RRT, RRTstar, PRM, ...")
-    parser.add_argument("--time-budget", type=float, default=1.0, help="OMPL search budget, seconds")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--time-budget", type=positive, default=1.0, help="OMPL search budget, seconds")
+    parser.add_argument("--seed", type=seed, default=0)
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
 
 
 def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:
     plan = commands.add_parser("plan", help="plan one collision-free approach motion and log it to Rerun")
-    plan.add_argument("--target", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"), help="tcp position, m")
+    plan.add_argument("--target", type=finite, nargs=3, required=True, metavar=("X", "Y", "Z"), help="tcp position, m")
     plan.add_argument(
-        "--quat", type=float, nargs=4, default=DOWN, metavar=("W", "X", "Y", "Z"), help="tcp orientation, w first"
+        "--quat", type=finite, nargs=4, default=DOWN, metavar=("W", "X", "Y", "Z"), help="tcp orientation, w first"
     )
-    plan.add_argument("--start", type=float, nargs=6, metavar="Q", help="start joints, rad (default: home)")
+    plan.add_argument("--start", type=finite, nargs=6, metavar="Q", help="start joints, rad (default: home)")
     plan.add_argument("--scene", choices=("bench", "empty"), default="bench", help="benchmark tabletop or table only")
     plan.add_argument("--target-object", help="the scene object being approached (gets the target margin)")
     plan.add_argument("--rrd", type=Path, help="write the plan to this Rerun recording (.rrd)")
@@ -135,7 +136,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     bench = groups["bench"].add_parser(
         "planner", help="IK + OMPL + Ruckig on seeded approach targets, executed in MuJoCo (issue 4 figures)"
     )
-    bench.add_argument("--n", type=int, default=200, help="number of reachable targets")
+    bench.add_argument("--n", type=count(1), default=200, help="number of reachable targets")
     bench.add_argument(
         "--scene",
         choices=("perceived", "oracle"),

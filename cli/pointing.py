@@ -11,6 +11,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from cli.arguments import count, port, positive, seed
 from cli.output import print_json
 
 if TYPE_CHECKING:
@@ -336,12 +337,12 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     annotate.add_argument("--out", required=True, help="annotation JSONL file (created or resumed)")
     annotate.add_argument("--auto", action="store_true", help="label every episode from its ground-truth keypoint")
     annotate.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
-    annotate.add_argument("--port", type=int, default=8765, help="port of the page (default 8765; 0 picks a free one)")
+    annotate.add_argument("--port", type=port, default=8765, help="port of the page (default 8765; 0 picks a free one)")
     annotate.add_argument(
-        "--scenes", type=int, help="instead of a store: label N fresh scenes per task from ground truth"
+        "--scenes", type=count(1), help="instead of a store: label N fresh scenes per task from ground truth"
     )
     annotate.add_argument("--region", default="train", choices=("train", "ood"), help="with --scenes (default train)")
-    annotate.add_argument("--seed", type=int, default=0, help="with --scenes: the first scene seed (default 0)")
+    annotate.add_argument("--seed", type=seed, default=0, help="with --scenes: the first scene seed (default 0)")
     annotate.add_argument(
         "--distractors",
         action="store_true",
@@ -355,7 +356,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     point.add_argument("--instruction", required=True, help="what to point at, e.g. 'press the red bottle'")
     point.add_argument("--depth", help="aligned depth: .npy metres, or 16-bit PNG millimetres")
     point.add_argument("--camera", help="camera JSON with intrinsics (3x3) and base_from_camera (4x4)")
-    point.add_argument("--depth-scale", type=float, help="metres per depth unit (default 0.001 for integer depth)")
+    point.add_argument("--depth-scale", type=positive, help="metres per depth unit (default 0.001 for integer depth)")
     _add_backend_arguments(point)
     point.add_argument("--json", action="store_true", help="print pixels (and waypoints) as one JSON object")
     point.set_defaults(handler=_point)
@@ -365,11 +366,11 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     train.add_argument("--out", required=True, help="checkpoint folder to write")
     train.add_argument("--preset", default="default", help="training preset: default or quick")
     train.add_argument("--head", help="keypoint head preset: default, small or tiny")
-    train.add_argument("--steps", type=int, help="optimiser steps (overrides the preset)")
-    train.add_argument("--batch-size", type=int, help="images per step (overrides the preset)")
-    train.add_argument("--lr", type=float, help="peak learning rate (overrides the preset)")
-    train.add_argument("--seed", type=int, help="random seed (default 0)")
-    train.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    train.add_argument("--steps", type=count(1), help="optimiser steps (overrides the preset)")
+    train.add_argument("--batch-size", type=count(1), help="images per step (overrides the preset)")
+    train.add_argument("--lr", type=positive, help="peak learning rate (overrides the preset)")
+    train.add_argument("--seed", type=seed, help="random seed (default 0)")
+    train.add_argument("--threads", type=count(1), help="torch threads (default: torch's choice)")
     train.add_argument("--init", help="keypoint head checkpoint (same head preset) to train further")
     train.add_argument("--vlm", help="LoRA-fine-tune this local Qwen2.5-VL folder instead (adapter written to --out)")
     train.add_argument("--answer-format", default="embodied-r1", help="answer format the VLM learns (with --vlm)")
@@ -382,8 +383,8 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     bench.add_argument("--head", default="default", help="architecture to time when no checkpoint exists")
     bench.add_argument("--image", help="image to point in (default: a seeded random 320x240 image)")
     bench.add_argument("--instruction", default="press the red bottle", help="instruction to point with")
-    bench.add_argument("--calls", type=int, default=100, help="measured calls (after 10 warm-up calls)")
-    bench.add_argument("--threads", type=int, default=2, help="torch threads (default 2, the target machine)")
+    bench.add_argument("--calls", type=count(1), default=100, help="measured calls (after 10 warm-up calls)")
+    bench.add_argument("--threads", type=count(1), default=2, help="torch threads (default 2, the target machine)")
     bench.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     bench.set_defaults(handler=_bench)
 
@@ -391,8 +392,8 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
         "pointer", help="in-mask rate, pixel and 3D error per task and region on fresh scenes (or a store)"
     )
     _add_backend_arguments(evaluate)
-    evaluate.add_argument("--scenes", type=int, default=20, help="scenes per task and region (default 20)")
-    evaluate.add_argument("--seed", type=int, default=1000, help="first scene seed (default 1000)")
+    evaluate.add_argument("--scenes", type=count(1), default=20, help="scenes per task and region (default 20)")
+    evaluate.add_argument("--seed", type=seed, default=1000, help="first scene seed (default 1000)")
     evaluate.add_argument("--instructions", help="JSON map from task to phrasings ({colour} placeholders)")
     evaluate.add_argument("--dataset", help="score a recorded store's first frames instead of rendering scenes")
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -402,7 +403,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     serve = groups["serve"].add_parser("pointer", help="serve a pointer through an OpenAI-compatible chat API")
     _add_backend_arguments(serve)
     serve.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    serve.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    serve.add_argument("--port", type=port, default=8000, help="port (default 8000)")
     serve.add_argument("--model-name", default="v2f-pointer", help="model id the server answers as")
     serve.add_argument(
         "--serve-format", default="embodied-r1", help="point format of the answers (default embodied-r1)"

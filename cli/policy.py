@@ -7,6 +7,7 @@ import dataclasses
 import sys
 from typing import TYPE_CHECKING
 
+from cli.arguments import count, positive, seed
 from cli.output import print_json
 
 if TYPE_CHECKING:
@@ -124,14 +125,14 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     )
     train.add_argument("--out", required=True, help="run folder: checkpoint.pt and metrics.csv")
     train.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
-    train.add_argument("--steps", type=int, help="override the preset's max_steps")
-    train.add_argument("--batch-size", type=int, help="per process")
-    train.add_argument("--lr", type=float)
-    train.add_argument("--seed", type=int)
-    train.add_argument("--num-workers", type=int, help="DataLoader workers assembling batches")
-    train.add_argument("--checkpoint-every", type=int)
+    train.add_argument("--steps", type=count(1), help="override the preset's max_steps")
+    train.add_argument("--batch-size", type=count(1), help="per process")
+    train.add_argument("--lr", type=positive)
+    train.add_argument("--seed", type=seed)
+    train.add_argument("--num-workers", type=count(0), help="DataLoader workers assembling batches")
+    train.add_argument("--checkpoint-every", type=count(1))
     train.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
-    train.add_argument("--threads", type=int, help="intra-op threads per process (default: torch's)")
+    train.add_argument("--threads", type=count(1), help="intra-op threads per process (default: torch's)")
     train.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     train.set_defaults(handler=_train)
 
@@ -139,12 +140,12 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
         "policy", help="latency of one predict_chunk: fast path vs the plain eager fp32 path, side by side"
     )
     bench.add_argument("--preset", choices=sorted(PRESETS), default="paper")
-    bench.add_argument("--steps", type=int, default=20, help="Euler steps per chunk")
+    bench.add_argument("--steps", type=count(1), default=20, help="Euler steps per chunk")
     bench.add_argument("--dtype", choices=["fp32", "bf16"], default="bf16", help="the fast path's matmul precision")
-    bench.add_argument("--calls", type=int, default=50, help="timed calls of each path")
-    bench.add_argument("--warmup", type=int, default=3)
+    bench.add_argument("--calls", type=count(1), default=50, help="timed calls of each path")
+    bench.add_argument("--warmup", type=count(0), default=3)
     bench.add_argument("--checkpoint", help="bench trained weights instead of random ones (must match --preset)")
     bench.add_argument("--no-compile", action="store_true", help="fast path without torch.compile")
-    bench.add_argument("--threads", type=int, help="intra-op threads (default: torch's, one per core)")
+    bench.add_argument("--threads", type=count(1), help="intra-op threads (default: torch's, one per core)")
     bench.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
     bench.set_defaults(handler=_bench)

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from cli.arguments import seed
 from cli.output import add_compile_flag, print_json
 
 if TYPE_CHECKING:
@@ -69,7 +70,7 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
     run.add_argument("--instruction", required=True, help='e.g. "press the bottle"')
     run.add_argument("--task", choices=TASK_NAMES, help="default: told from the instruction")
     run.add_argument("--region", default="train", choices=REGION_NAMES)
-    run.add_argument("--seed", type=int, default=0, help="the scene's seed")
+    run.add_argument("--seed", type=seed, default=0, help="the scene's seed")
     run.add_argument(
         "--pointer",
         default=None,

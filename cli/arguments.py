@@ -1,0 +1,79 @@
+"""Argument types that reject a bad value before any work starts, as argparse errors (one line, exit 2).
+
+argparse calls these on the raw string; a `ValueError` or `argparse.ArgumentTypeError` becomes
+"argument --trials: must be a whole number >= 1, got '0'". Every count, seed, time, rate and
+length the commands take goes through one of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+MAX_SEED = 2**63 - 1 - 10**7  # numpy accepts larger, but seeds are incremented per episode and stored as int64
+
+
+def count(minimum: int = 1) -> Callable[[str], int]:
+    """A whole number >= `minimum` (trials, episodes, steps, threads, ...)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= {minimum}, got {text!r}")
+        return value
+
+    parse.__name__ = f"count>={minimum}"
+    return parse
+
+
+def seed(text: str) -> int:
+    """A random seed: a whole number in [0, 2**63 - 1e7] (the episodes' seeds count up from it)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number in [0, {MAX_SEED}], got {text!r}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be a whole number in [0, {MAX_SEED}], got {text!r}")
+    return value
+
+
+def port(text: str) -> int:
+    """A TCP port, 0 (pick a free one) to 65535."""
+    value = count(0)(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"must be a port in [0, 65535], got {text!r}")
+    return value
+
+
+def number(
+    minimum: float | None = None, maximum: float | None = None, exclusive_minimum: bool = False
+) -> Callable[[str], float]:
+    """A finite real number, optionally bounded (NaN and inf are always refused)."""
+    low = "" if minimum is None else f"{'>' if exclusive_minimum else '>='} {minimum:g}"
+    high = "" if maximum is None else f"<= {maximum:g}"
+    wanted = " and ".join(part for part in (low, high) if part)
+    wanted = f"a finite number {wanted}".strip()
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {wanted}, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be {wanted}, got {text!r}")
+        if minimum is not None and (value <= minimum if exclusive_minimum else value < minimum):
+            raise argparse.ArgumentTypeError(f"must be {wanted}, got {text!r}")
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f"must be {wanted}, got {text!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+positive = number(0.0, exclusive_minimum=True)
+finite = number()

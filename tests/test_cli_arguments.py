@@ -1,0 +1,62 @@
+"""Every command refuses a bad number before any work starts: one argparse line, exit 2, no traceback."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from cli.arguments import MAX_SEED, count, number, port, seed
+from cli.main import main
+
+# (argv, the argument named in the error)
+BAD = [
+    (["collect", "--task", "press", "--episodes", "-3", "--out", "x.zarr"], "--episodes"),
+    (["collect", "--task", "press", "--episodes", "2", "--seed", str(2**64), "--out", "x.zarr"], "--seed"),
+    (["collect", "--task", "press", "--episodes", "2", "--handover-offset-mm", "nan", "--out", "x.zarr"], "--handover"),
+    (["dataset", "view", "x.zarr", "--episode", "-1"], "--episode"),
+    (["eval", "--task", "press", "--trials", "0"], "--trials"),
+    (["eval", "--task", "press", "--seconds", "-1"], "--seconds"),
+    (["eval", "--task", "press", "--workers", "0"], "--workers"),
+    (["eval", "policy", "--task", "stamp", "--trials", "-5", "--controller", "blind"], "--trials"),
+    (["eval", "policy", "--task", "stamp", "--controller", "blind", "--blind-depth-mm", "inf"], "--blind-depth-mm"),
+    (["eval", "policy", "--task", "stamp", "--seed", "-1", "--controller", "blind"], "--seed"),
+    (["eval", "pointer", "--scenes", "0"], "--scenes"),
+    (["plan", "--target", "0.4", "0", "nan"], "--target"),
+    (["plan", "--target", "0.4", "0", "0.2", "--time-budget", "nan"], "--time-budget"),
+    (["bench", "planner", "--n", "0"], "--n"),
+    (["bench", "policy", "--calls", "0"], "--calls"),
+    (["bench", "policy", "--threads", "0"], "--threads"),
+    (["bench", "pointer", "--threads", "0"], "--threads"),
+    (["train", "policy", "--dataset", "d.zarr", "--out", "o", "--steps", "0"], "--steps"),
+    (["train", "policy", "--dataset", "d.zarr", "--out", "o", "--batch-size", "0"], "--batch-size"),
+    (["train", "policy", "--dataset", "d.zarr", "--out", "o", "--lr", "nan"], "--lr"),
+    (["train", "pointer", "--annotations", "a.jsonl", "--out", "o", "--lr", "-1e-3"], "--lr"),
+    (["annotate", "--out", "a.jsonl", "--port", "70000"], "--port"),
+    (["run", "--instruction", "press the bottle", "--seed", "abc"], "--seed"),
+]
+
+
+@pytest.mark.parametrize(("argv", "argument"), BAD, ids=[" ".join(a[:3]) + " " + n for a, n in BAD])
+def test_a_bad_value_is_refused_before_any_work(argv, argument, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and f"argument {argument}" in err and "Traceback" not in err, err
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_the_types_accept_good_values_and_name_the_rule():
+    assert count(1)("3") == 3 and count(0)("0") == 0 and seed(str(MAX_SEED)) == MAX_SEED and port("0") == 0
+    assert number(0.0, 20.0)("3.5") == 3.5 and number(0.0, exclusive_minimum=True)("1e-4") == 1e-4
+    for parse, text, rule in [
+        (count(1), "0", ">= 1"),
+        (count(1), "2.5", "whole number"),
+        (seed, "-1", "[0, "),
+        (number(0.0, 20.0), "21", "<= 20"),
+        (number(0.0, exclusive_minimum=True), "0", "> 0"),
+        (number(), "nan", "finite"),
+    ]:
+        with pytest.raises(argparse.ArgumentTypeError, match=rule.replace("[", r"\[")):
+            parse(text)
