@@ -24,6 +24,8 @@ from v2f.errors import CommandError
 from v2f.geometry import Pose
 from v2f.runtime.robot import Observation, Robot
 
+UP_1CM = np.array([0.0, 0.0, 0.01])
+
 
 def _observation_equal(a: Observation, b: Observation) -> None:
     np.testing.assert_array_equal(a.joints, b.joints)
@@ -106,12 +108,12 @@ class RobotContract:
         if not self.deterministic_reset:
             pytest.skip("this robot cannot reproduce an episode from a seed")
         first = [robot.reset(seed=7)]
-        robot.command_tcp_pose(Pose([*first[0].tcp_pose.position, 0, 0, 0.01], first[0].tcp_pose.quaternion))
+        robot.command_tcp_pose(Pose(first[0].tcp_pose.position + UP_1CM, first[0].tcp_pose.quaternion))
         for _ in range(5):
             robot.step()
             first.append(robot.observe())
         second = [robot.reset(seed=7)]
-        robot.command_tcp_pose(Pose([*second[0].tcp_pose.position, 0, 0, 0.01], second[0].tcp_pose.quaternion))
+        robot.command_tcp_pose(Pose(second[0].tcp_pose.position + UP_1CM, second[0].tcp_pose.quaternion))
         for _ in range(5):
             robot.step()
             second.append(robot.observe())
@@ -187,7 +189,7 @@ class RobotContract:
 
     def test_tare_zeroes_the_wrench_at_rest(self, robot):
         pose = robot.observe().tcp_pose
-        robot.command_tcp_pose(Pose([*pose.position, 0, 0, 0.02], pose.quaternion))
+        robot.command_tcp_pose(Pose(pose.position + 2 * UP_1CM, pose.quaternion))
         for _ in range(int(self.settle_s * robot.control_hz)):
             robot.step()
         robot.tare()
