@@ -79,6 +79,9 @@ class AnnotateServer:
             cwd=ROOT,
             stderr=subprocess.PIPE,
             text=True,
+            # A shell starts background jobs with SIGINT ignored and children inherit that: give the
+            # server Ctrl-C back, so that stop() tests what a user's Ctrl-C does however pytest was run.
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )
         line = self.process.stderr.readline()
         assert "open http://" in line, line
