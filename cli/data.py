@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
-from cli.arguments import count, number, seed
+from cli.arguments import count, number, seed, writable_output
 from cli.output import print_json
 
 if TYPE_CHECKING:
@@ -19,6 +20,7 @@ def _collect(args: argparse.Namespace) -> int:
     from v2f.sim.collect import collect
     from v2f.sim.tasks import ExpertConfig
 
+    writable_output(Path(args.out) / "zarr.json", "--out")  # the store is a folder; refuse before any episode
     bar = tqdm(
         total=args.episodes, desc=f"collect {args.task} ({args.region}, {args.variant})", file=sys.stderr, unit="ep"
     )
@@ -81,6 +83,8 @@ def _info(args: argparse.Namespace) -> int:
 def _view(args: argparse.Namespace) -> int:
     from v2f.dataset.view import view_episode
 
+    if args.out is not None:
+        writable_output(args.out, "--out")
     path = view_episode(args.path, args.episode, args.out)
     print(f"wrote {path}", file=sys.stderr)
     if args.json:

@@ -7,7 +7,7 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
-from cli.arguments import count, number, positive, seed
+from cli.arguments import count, number, positive, seed, writable_output
 from cli.output import add_compile_flag, print_json
 
 if TYPE_CHECKING:
@@ -89,7 +89,6 @@ def _eval_policy(args: argparse.Namespace) -> int:
 
 def _eval_system(args: argparse.Namespace) -> int:
     import json
-    from pathlib import Path
 
     from pointing.atomic_io import write_text_atomic
     from v2f.errors import ConfigError
@@ -111,12 +110,12 @@ def _eval_system(args: argparse.Namespace) -> int:
         compile=args.compile,
     )
     resolve_policy_dir(args.task, args.policy, request.mode)  # fail before the bar
+    suffix = f"_{request.scene}" if request.use_v2f and request.scene != "perceived" else ""
+    out = writable_output(args.out or f"runs/eval/{args.task}_{args.region}_{request.arm}{suffix}.json", "--out")
     bar, tick = _trial_bar(args.trials, f"eval {args.task} ({request.arm}, {args.region})")
     report = evaluate_system(request, workers=args.workers, on_trial=tick)
     bar.close()
     figures = report.to_json()
-    suffix = f"_{request.scene}" if request.use_v2f and request.scene != "perceived" else ""
-    out = Path(args.out or f"runs/eval/{args.task}_{args.region}_{request.arm}{suffix}.json")
     write_text_atomic(out, json.dumps(figures, indent=1))
     write_text_atomic(out.with_suffix(".md"), markdown_table([figures]))
     if args.json:

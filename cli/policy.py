@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
-from cli.arguments import count, positive, seed
+from cli.arguments import count, positive, seed, writable_output
 from cli.output import print_json
 
 if TYPE_CHECKING:
@@ -35,6 +36,7 @@ def _train(args: argparse.Namespace) -> int:
     from contact_policy.config import preset
     from contact_policy.train import train_policy
 
+    writable_output(Path(args.out) / "checkpoint.pt", "--out")  # refuse before any step, not at the first save
     _set_threads(args.threads)
     try:
         overrides = {"mode": args.mode} if args.mode else {}

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import TYPE_CHECKING
 
-from cli.arguments import seed
+from cli.arguments import seed, writable_output
 from cli.output import add_compile_flag, print_json
 
 if TYPE_CHECKING:
@@ -19,12 +18,24 @@ def _run(args: argparse.Namespace) -> int:
     from contact_policy.policy import ForceFlowPolicy
     from pointing.errors import PointingError
     from pointing.pointer import load_pointer
+    from v2f.errors import ConfigError
     from v2f.evaluation.system_eval import resolve_policy_dir
     from v2f.runtime.handover import V2FConfig, task_from_instruction
     from v2f.sim.episode import run_v2f
     from v2f.sim.tasks import make_task
 
     task_name = args.task or task_from_instruction(args.instruction)
+    if args.task is not None:
+        try:
+            named = task_from_instruction(args.instruction)
+        except ConfigError:
+            named = None  # the instruction names no task: --task decides
+        if named is not None and named != args.task:
+            raise ConfigError(
+                f"--task {args.task} contradicts the instruction {args.instruction!r}, which names {named}; "
+                "drop --task or change the instruction"
+            )
+    rrd = writable_output(args.rrd or f"runs/{task_name}_{args.region}_{args.seed}.rrd", "--rrd")
     task = make_task(task_name)
     instance = task.sample(args.seed, args.region)
     try:
@@ -37,7 +48,6 @@ def _run(args: argparse.Namespace) -> int:
     except (PointingError, ContactPolicyError) as error:
         print(f"v2f: error: {error}", file=sys.stderr)
         return 2
-    rrd = Path(args.rrd or f"runs/{task_name}_{args.region}_{args.seed}.rrd")
     print(f"[v2f run] {task_name} ({args.region}, seed {args.seed}): {args.instruction!r}", file=sys.stderr)
     result = run_v2f(task, instance, pointer, policy, args.scene, V2FConfig(), rrd=rrd, instruction=args.instruction)
     figures = result.to_json()

@@ -60,3 +60,41 @@ def test_the_types_accept_good_values_and_name_the_rule():
     ]:
         with pytest.raises(argparse.ArgumentTypeError, match=rule.replace("[", r"\[")):
             parse(text)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["eval", "--task", "press", "--trials", "1", "--out", "{file}/report.json"],
+        ["run", "--instruction", "press the bottle", "--rrd", "{file}/run.rrd"],
+        ["collect", "--task", "press", "--episodes", "1", "--out", "{file}/demos.zarr"],
+        ["train", "policy", "--dataset", "d.zarr", "--out", "{file}/run"],
+        ["dataset", "view", "d.zarr", "--out", "{file}/view.rrd"],
+    ],
+    ids=lambda argv: " ".join(argv[:2]),
+)
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(argv, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a_file").write_text("not a folder")
+    argv = [arg.replace("{file}", "a_file") for arg in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "is a file, not a folder" in err and "Traceback" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]  # nothing else written
+
+
+def test_run_refuses_a_task_that_contradicts_the_instruction(capsys):
+    assert main(["run", "--instruction", "press the bottle", "--task", "stamp"]) == 2
+    err = capsys.readouterr().err
+    assert "--task stamp contradicts" in err and "names press" in err, err
+
+
+@pytest.mark.parametrize("kind", ["missing", "not a store"])
+def test_repair_opens_only_an_existing_store_and_writes_nothing_elsewhere(kind, capsys, tmp_path):
+    target = tmp_path / "demos.zarr"
+    if kind == "not a store":
+        target.mkdir()
+        (target / "notes.txt").write_text("mine")
+    assert main(["dataset", "info", str(target), "--repair"]) == 2
+    assert "is not a v2f demonstration store" in capsys.readouterr().err
+    assert (not target.exists()) if kind == "missing" else sorted(p.name for p in target.iterdir()) == ["notes.txt"]

@@ -243,8 +243,16 @@ def _read_all(array: zarr.Array, key: str) -> list[str]:
 
 
 def repair_store(path: str | Path) -> int:
-    """Trim the partial episode an interrupted append left behind; returns rows dropped."""
-    root = zarr.open_group(str(path), mode="a")
+    """Trim the partial episode an interrupted append left behind; returns rows dropped.
+
+    Opens an existing store only: repairing a typo'd path must not create an empty store there."""
+    path = Path(path)
+    if not (path / "zarr.json").is_file() or not (path / "meta").is_dir():
+        raise DatasetError(
+            f"{path} is not a v2f demonstration store (no zarr.json and meta/ there); "
+            "check the path (nothing was written)"
+        )
+    root = zarr.open_group(str(path), mode="r+")
     ends = np.asarray(root["meta/episode_ends"][:])
     n_episodes, n_steps = len(ends), int(ends[-1]) if len(ends) else 0
     dropped = 0
