@@ -13,6 +13,8 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+from v2f.errors import ConfigError
+
 MAX_SEED = 2**63 - 1 - 10**7  # numpy accepts larger, but seeds are incremented per episode and stored as int64
 
 
@@ -82,21 +84,14 @@ finite = number()
 
 
 def writable_output(path: str | Path, what: str = "output") -> Path:
-    """Refuse, before any work, an output whose folder cannot be created or written: the work would
-    be lost at the end. Returns the path; creates nothing."""
-    from v2f.errors import ConfigError
-
+    """Refuse, before any work, an output that cannot be written (the work would be lost at the end).
+    Returns the path; creates nothing."""
     path = Path(path)
-    folder = path.parent if path.suffix or not path.is_dir() else path
-    probe = folder
-    while not probe.exists():  # the nearest folder that exists must let us create the rest
-        probe = probe.parent
-    if not probe.is_dir():
-        raise ConfigError(f"{what} {path}: {probe} is a file, not a folder; choose another path")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise ConfigError(f"{what} {path}: {probe} is not writable; choose a path you can write to")
-    if path.exists() and path.is_dir() and path.suffix and not os.access(path, os.W_OK):
-        raise ConfigError(f"{what} {path} exists and is not writable")
-    if path.exists() and path.is_file() and not os.access(path, os.W_OK):
-        raise ConfigError(f"{what} {path} exists and is not writable; choose another path")
+    folder = path if path.is_dir() else path.parent
+    while not folder.exists():  # the nearest existing folder must let us create the rest
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ConfigError(f"{what} {path}: {folder} is a file, not a folder; choose another path")
+    if not os.access(folder, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ConfigError(f"{what} {path} is not writable; choose a path you can write to")
     return path

@@ -32,7 +32,13 @@ def _trial_bar(trials: int, description: str):
 
 def _eval_policy(args: argparse.Namespace) -> int:
     from v2f.errors import ConfigError
-    from v2f.evaluation.policy_eval import blind_factory, evaluate_controller, evaluate_policy, sweep_blind_depth
+    from v2f.evaluation.policy_eval import (
+        blind_factory,
+        evaluate_controller,
+        evaluate_policy,
+        require_blind_task,
+        sweep_blind_depth,
+    )
 
     extra: dict = {"controller": args.controller}
     if args.controller == "policy":
@@ -60,6 +66,7 @@ def _eval_policy(args: argparse.Namespace) -> int:
             make_expert, args.task, args.trials, args.seed, args.region, args.variant, tick, render=False
         )
     else:
+        require_blind_task(args.task)
         if args.blind_depth_mm is not None:
             depth = args.blind_depth_mm / 1000.0
         else:

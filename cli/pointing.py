@@ -80,8 +80,6 @@ def _pointer(args: argparse.Namespace):
 def _annotate_scenes(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    if args.scenes < 1:
-        raise SystemExit(f"v2f annotate: error: --scenes must be >= 1, got {args.scenes}")
     module, name = TASK_SCENE_RECORDS
     scene_records = getattr(importlib.import_module(module), name)
     with tqdm(total=6 * args.scenes, desc="label scenes", unit="scene", file=sys.stderr) as bar:

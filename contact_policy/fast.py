@@ -144,7 +144,7 @@ class _EulerStep(nn.Module):
             a = F.layer_norm(h, (d,), eps=1e-6) * (1 + scale1) + shift1
             q, k, v = self.qkv[i](a.to(dt)).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
             # The fused kernel: written out, the two 64 x 64 bf16 products are extern calls with a fixed
-            # cost each plus copies to make q, k, v contiguous; SDPA measured faster (docs/results.md).
+            # cost each plus copies to make q, k, v contiguous; the fused SDPA kernel is faster (docs/results.md).
             y = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(b, n, d)
             h = h + gate1 * self.proj[i](y).float()
             z = F.layer_norm(h, (d,), eps=1e-6)

@@ -143,7 +143,7 @@ def tiny_train(**overrides):
 @pytest.fixture
 def one_thread():
     """Run a test on one intra-op thread: on a shared 2-core machine two OpenMP threads stall each other
-    behind other processes (measured: docs/results.md), and results stay bit-reproducible."""
+    behind other processes (docs/results.md), and results stay bit-reproducible."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

@@ -98,3 +98,9 @@ def test_repair_opens_only_an_existing_store_and_writes_nothing_elsewhere(kind, 
     assert main(["dataset", "info", str(target), "--repair"]) == 2
     assert "is not a v2f demonstration store" in capsys.readouterr().err
     assert (not target.exists()) if kind == "missing" else sorted(p.name for p in target.iterdir()) == ["notes.txt"]
+
+
+@pytest.mark.parametrize("depth", [[], ["--blind-depth-mm", "40"]])
+def test_the_blind_baseline_refuses_a_task_that_is_not_one_push(depth, capsys):
+    assert main(["eval", "policy", "--task", "plug", "--controller", "blind", *depth]) == 2
+    assert "defined for stamp, press" in capsys.readouterr().err

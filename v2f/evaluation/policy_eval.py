@@ -8,6 +8,7 @@ compared with the scripted expert's on the same scene (the paper's force-fidelit
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -31,27 +32,23 @@ class PolicyAfterHandover(Expert):
         super().__init__(instance, rng)
         self.policy = policy
         self.gripper_during_approach = gripper_during_approach
-        self.predicted_forces: list[np.ndarray] = []
 
     def script(self, obs: Observation) -> Script:
         handover = yield from self.approach(obs, gripper=self.gripper_during_approach)
         obs = yield Command(handover, self.gripper_during_approach)
         self.policy.reset(handover_pose=obs.tcp_pose.as_vector())
-        yield from policy_chunks(self.policy, obs, self.predicted_forces.append)
+        yield from policy_chunks(self.policy, obs)
 
 
-def policy_chunks(policy, obs: Observation, on_predicted_force: Callable[[np.ndarray], None] | None = None) -> Script:
-    """The runtime's `PolicyController` as an expert script step source, forever."""
+def policy_chunks(policy, obs: Observation) -> Script:
+    """The runtime's `PolicyController` as the steps of an expert script, forever."""
     controller = PolicyController(policy)
     while True:
-        command = controller.act(obs)
-        if on_predicted_force is not None and controller.last_predicted_force is not None:
-            on_predicted_force(controller.last_predicted_force)
-        obs = yield command
+        obs = yield controller.act(obs)
 
 
 def trial_record(
-    seed: int, success: bool, reason: str, statistic: float, reference: float, summary: dict[str, float], **extra
+    seed: int, success: bool, reason: str, statistic: float, reference: float, summary: dict[str, float]
 ) -> dict:
     """One trial of `v2f eval` or `v2f eval policy` as JSON: its outcome and the force-fidelity cost
     (|the trial's force statistic - the scripted expert's on the same scene|)."""
@@ -63,13 +60,22 @@ def trial_record(
         "expert_force_statistic_n": float(reference),
         "force_cost_n": abs(float(statistic) - float(reference)),
         "summary": summary,
-        **extra,
     }
 
 
 def expert_force_statistic(task, instance, seed: int) -> float:
-    """The scripted expert's force statistic on the same scene: the reference of the force-fidelity cost."""
-    expert = run_episode(task, instance, make_expert(instance, seed), SimConfig(render=False), record=False)
+    """The scripted expert's force statistic on the same scene: the reference of the force-fidelity cost.
+
+    Scenes are deterministic in (task, seed, region, variant), so each reference is computed once
+    per process: a depth sweep evaluates the same scenes at every depth."""
+    return _expert_reference(task.name, instance.seed, instance.region, instance.variant, seed)
+
+
+@functools.lru_cache(maxsize=4096)
+def _expert_reference(task_name: str, scene_seed: int, region: str, variant: str, expert_seed: int) -> float:
+    task = make_task(task_name)
+    instance = task.sample(scene_seed, region, variant)
+    expert = run_episode(task, instance, make_expert(instance, expert_seed), SimConfig(render=False), record=False)
     return float(expert.force_statistic)
 
 
@@ -162,6 +168,14 @@ BLIND_DEPTHS_M = tuple(np.round(np.arange(0.020, 0.0801, 0.005), 3))  # beyond t
 SWEEP_SEED = 0  # the sweep's training scenes are seeds 0, 1, ... of the train region (the collect seeds)
 
 
+def require_blind_task(task_name: str) -> None:
+    if task_name not in BLIND_TASKS:
+        raise ConfigError(
+            f"the blind baseline is defined for {', '.join(BLIND_TASKS)} (one push along the normal); "
+            f"{task_name!r} needs a contact motion of its own"
+        )
+
+
 def blind_factory(depth_m: float) -> ControllerFactory:
     def make(instance: TaskInstance, trial_seed: int) -> Controller:
         return BlindRelativeDepth(instance, np.random.default_rng([trial_seed, 11]), depth_m)
@@ -174,11 +188,7 @@ def sweep_blind_depth(
 ) -> tuple[float, dict[float, float]]:
     """The blind script's one depth, chosen on `scenes` training scenes: the most successes, then the
     smaller depth. Returns it and every depth's success rate."""
-    if task_name not in BLIND_TASKS:
-        raise ConfigError(
-            f"the blind baseline is defined for {', '.join(BLIND_TASKS)} (one push along the normal); "
-            f"{task_name!r} needs a contact motion of its own"
-        )
+    require_blind_task(task_name)
     rates = {}
     for depth in depths_m:
         report = evaluate_controller(blind_factory(depth), task_name, scenes, SWEEP_SEED, render=False)
@@ -197,6 +207,7 @@ __all__ = [
     "evaluate_policy",
     "expert_force_statistic",
     "policy_chunks",
+    "require_blind_task",
     "sweep_blind_depth",
     "trial_record",
 ]

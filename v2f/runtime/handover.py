@@ -29,7 +29,7 @@ from pointing.errors import PointingError
 from v2f.errors import ConfigError, TargetOutsideWorkspaceError, V2FError
 from v2f.geometry import Pose, tool_orientation
 from v2f.runtime.controllers import JointTrajectoryController, SettleController, SettleTolerances
-from v2f.runtime.loop import TIMEOUT_REASON, ControlLoop, ForceGuard, Judge, LoopOutcome, force_statistic
+from v2f.runtime.loop import ControlLoop, ForceGuard, Judge, force_statistic
 from v2f.runtime.policy import PolicyController
 from v2f.runtime.recording import EpisodeRecorder
 from v2f.runtime.robot import Observation, Robot
@@ -235,7 +235,7 @@ class V2FEpisode:
         trajectory = JointTrajectoryController(plan.trajectory.positions[1:], self.task.approach_gripper)
         outcome = self._loop.run(trajectory, obs, len(trajectory.positions), guard=self._guard(normal))
         if outcome.failed:
-            return self._end(result, outcome, began, Stage.APPROACH)
+            return self._fail(result, outcome.reason, began, Stage.APPROACH)
         result.stage_seconds["approach"] = time.perf_counter() - began
         self._goal, self._normal = goal, normal
         return outcome.obs
@@ -253,7 +253,7 @@ class V2FEpisode:
         if outcome.ending == "timeout":
             return self._fail(result, "timeout: the arm did not settle at the approach pose", began, Stage.HANDOVER)
         if outcome.failed:
-            return self._end(result, outcome, began, Stage.HANDOVER)
+            return self._fail(result, outcome.reason, began, Stage.HANDOVER)
         result.stage_seconds["handover"] = time.perf_counter() - began
         position_error, angle_error = settle.errors
         self._stage(
@@ -282,7 +282,7 @@ class V2FEpisode:
             return
         if outcome.ending == "rejected":
             outcome.reason = f"policy {outcome.reason}"
-        self._end(result, outcome, began, Stage.INTERACTION)
+        self._fail(result, outcome.reason, began, Stage.INTERACTION)
 
     def _watchdog(self, obs: Observation, controller: PolicyController, result: RunResult) -> str | None:
         predicted = controller.last_predicted_force
@@ -307,10 +307,6 @@ class V2FEpisode:
     def _stage(self, text: str, level: str = "INFO") -> None:
         if self._recorder:
             self._recorder.stage(text, level)
-
-    def _end(self, result: RunResult, outcome: LoopOutcome, began: float, stage: Stage) -> None:
-        reason = TIMEOUT_REASON if outcome.ending == "timeout" else outcome.reason
-        return self._fail(result, reason, began, stage)
 
     def _fail(self, result: RunResult, reason: str, began: float, stage: Stage) -> None:
         result.success, result.reason, result.stage = False, reason, Stage.FAILED.value

@@ -91,12 +91,11 @@ StepCheck = Callable[[Observation], "str | None"]  # after a step: a reason to s
 
 @dataclass
 class LoopOutcome:
-    """How one `ControlLoop.run` ended, the last observation and the steps it took."""
+    """How one `ControlLoop.run` ended, and the last observation."""
 
     ending: Ending
     reason: str
     obs: Observation
-    steps: int
 
     @property
     def failed(self) -> bool:
@@ -136,28 +135,28 @@ class ControlLoop:
         Ends early when a command is rejected, the guard trips, a check returns a reason, the judge
         reports success (with `stop_on_success`) or the controller is done, in that order.
         """
-        for taken in range(1, max_steps + 1):
+        for _ in range(max_steps):
             command = controller.act(obs)
             for hook in self.before_step:
                 hook(obs, command)
             try:
                 self._send(command)
             except CommandError as error:  # a learned controller can ask for the impossible: end here
-                return LoopOutcome("rejected", f"command rejected: {error}", obs, taken - 1)
+                return LoopOutcome("rejected", f"command rejected: {error}", obs)
             obs = self._advance()
             if guard is not None and (force := guard.exceeded(obs)) is not None:
                 obs = self._retreat(guard, obs)
                 retreat_cm = 100 * guard.retreat_m
                 reason = f"force limit: {force:.1f} N exceeded {guard.limit_n:.0f} N; retreated {retreat_cm:.0f} cm"
-                return LoopOutcome("force_limit", reason, obs, taken)
+                return LoopOutcome("force_limit", reason, obs)
             for check in checks:
                 if (stop := check(obs)) is not None:
-                    return LoopOutcome("stopped", stop, obs, taken)
+                    return LoopOutcome("stopped", stop, obs)
             if stop_on_success and self.judge.success():
-                return LoopOutcome("success", "task completed", obs, taken)
+                return LoopOutcome("success", "task completed", obs)
             if controller.done:
-                return LoopOutcome("done", "controller finished", obs, taken)
-        return LoopOutcome("timeout", TIMEOUT_REASON, obs, max_steps)
+                return LoopOutcome("done", "controller finished", obs)
+        return LoopOutcome("timeout", TIMEOUT_REASON, obs)
 
     def _send(self, command: Command) -> None:
         if command.joints is not None:
