@@ -62,6 +62,10 @@ def _eval_policy(args: argparse.Namespace) -> int:
             "--start home runs a LeRobot policy from the home pose (--lerobot); ForceFlow starts at the handover"
         )
     extra: dict = {"controller": args.controller}
+    if args.sampler != "fast" and args.controller != "policy":
+        raise ConfigError(
+            f"--sampler chooses how a policy's chunks are sampled; --controller {args.controller} has none"
+        )
     if args.execute_steps is not None and args.controller != "policy":
         raise ConfigError(f"--execute-steps re-plans a policy's chunks; --controller {args.controller} has none")
     if (args.execution != "blocking" or args.delay_steps != 0) and args.controller != "policy":
@@ -77,7 +81,9 @@ def _eval_policy(args: argparse.Namespace) -> int:
 
         bar, tick = _trial_bar(args.trials, f"eval {args.task}", args.quiet)
         report = evaluate_policy(
-            lambda: ForceFlowPolicy.from_checkpoint(args.policy, device=args.device, compile=args.compile),
+            lambda: ForceFlowPolicy.from_checkpoint(
+                args.policy, device=args.device, compile=args.compile, fast=args.sampler == "fast"
+            ),
             args.task,
             args.trials,
             seed=args.seed,
@@ -87,6 +93,7 @@ def _eval_policy(args: argparse.Namespace) -> int:
             execute=args.execute_steps,
             execution=execution_from(args),
         )
+        extra["sampler"] = args.sampler
         if args.execute_steps is not None:
             extra["execute_steps"] = args.execute_steps
         delay = "measured" if args.delay_steps is None else args.delay_steps
@@ -136,10 +143,11 @@ def _eval_lerobot(args: argparse.Namespace) -> int:
 
     if args.policy is not None or args.controller != "policy":
         raise ConfigError("--lerobot evaluates a LeRobot policy; leave out --policy and --controller")
-    if args.execute_steps is not None or args.execution != "blocking" or args.delay_steps != 0:
+    chunk_flags = args.execute_steps is not None or args.execution != "blocking" or args.delay_steps != 0
+    if chunk_flags or args.sampler != "fast":
         raise ConfigError(
-            "--execute-steps, --execution and --delay-steps run ForceFlow's chunks; a LeRobot policy queues its own "
-            "(set its n_action_steps when training)"
+            "--execute-steps, --execution, --delay-steps and --sampler run ForceFlow's chunks; a LeRobot policy "
+            "queues its own (set its n_action_steps when training)"
         )
     python = lerobot_python(args.lerobot_python)
     with LeRobotPolicy(args.lerobot, python, device=args.device) as policy:
@@ -324,6 +332,13 @@ def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> Non
         help="re-plan after this many rows of each chunk (default: the checkpoint's action_execute)",
     )
     add_compile_flag(policy)
+    policy.add_argument(
+        "--sampler",
+        default="fast",
+        choices=("fast", "plain"),
+        help="the chunk sampler: fast (restructured, bf16; what v2f runs) or plain (the network as trained, eager "
+        "fp32), to check that the fast path does not change the closed loop",
+    )
     add_execution_flags(policy)
     policy.add_argument("--json", action="store_true")
     policy.set_defaults(handler=_eval_policy)

@@ -18,7 +18,8 @@ def add_compile_flag(parser) -> None:
         "--compile",
         action=argparse.BooleanOptionalAction,
         default=False,
-        help="torch.compile the fast sampler: 40-90 s once, then ~3x faster chunks; pays off only after ~1000 chunks",
+        help="torch.compile the fast sampler: a compile of a minute or more once, then faster chunks; worth it for "
+        "long evaluations (docs/contact_policy.md)",
     )
 
 

@@ -238,6 +238,7 @@ def _train(args: argparse.Namespace) -> int:
         raise PointingError(f"{', '.join(given)} train a VLM: pass --vlm QWEN_DIR, or drop them for the keypoint head")
     head_only = [f"--{name.replace('_', '-')}" for name in config_changes(args) if name not in SHARED_TRAIN_FIELDS]
     head_only += ["--init"] if args.init else []
+    head_only += [f"--preset {args.preset}"] if args.preset != "default" else []  # the keypoint head's presets
     if head_only and args.vlm:
         raise PointingError(f"{', '.join(head_only)} train the keypoint head, not a VLM: drop them, or drop --vlm")
     # Before the records load or any step runs; a resumed run continues in the --out it finds.

@@ -199,7 +199,9 @@ class FastSampler:
         self.dit = dit
         self.step = _EulerStep(dit, self.dtype).to(device).eval().requires_grad_(False)
         # Every block's modulation linear as one (depth * 7d) x d matrix, plus the final layer's.
-        self.mod_weight = torch.cat([blk.modulation[1].weight for blk in dit.blocks]).detach()
+        # In the sampler's dtype: at 20 rows (one per Euler time) the product is bound by reading this
+        # depth * 7d x d weight, which bf16 halves.
+        self.mod_weight = torch.cat([blk.modulation[1].weight for blk in dit.blocks]).detach().to(self.dtype)
         self.mod_bias = torch.cat([blk.modulation[1].bias for blk in dit.blocks]).detach()
         # The cross-attention weights of all blocks, stacked for the per-chunk fold.
         heads, d = self.config.heads, self.config.d_model
@@ -283,7 +285,7 @@ class FastSampler:
         emb = dit.cond_embed(dit.time_embed(self.times)[:, None, :] + vector[None])  # (S, B, d)
         act = F.silu(emb)
         steps, b, d = emb.shape
-        mods = F.linear(act, self.mod_weight, self.mod_bias).view(steps, b, c.depth, 7, d)
+        mods = (F.linear(act.to(self.dtype), self.mod_weight).float() + self.mod_bias).view(steps, b, c.depth, 7, d)
         # Order (shift1, scale1, gate1, gate2, shift3, scale3, gate3); gate2 goes into the cross-attention.
         gate2 = mods[:, :, :, 3]
         mods = mods[:, :, :, [0, 1, 2, 4, 5, 6]].permute(0, 2, 3, 1, 4)[:, :, :, :, None]  # (S, depth, 6, B, 1, d)

@@ -211,6 +211,13 @@ def test_a_bad_inference_delay_is_named(value, capsys):
     assert "must be a whole number >= 0 or 'measured'" in capsys.readouterr().err
 
 
+def test_the_sampler_is_refused_for_controllers_without_chunks(capsys):
+    assert main(["eval", "policy", "--task", "stamp", "--controller", "blind", "--sampler", "plain"]) == 2
+    assert "--sampler chooses how a policy's chunks are sampled; --controller blind" in capsys.readouterr().err
+    assert main(["eval", "policy", "--task", "stamp", "--lerobot", "x", "--sampler", "plain"]) == 2
+    assert "--sampler run ForceFlow's chunks; a LeRobot policy queues its own" in capsys.readouterr().err
+
+
 def test_execute_steps_is_refused_for_controllers_without_chunks(capsys):
     assert main(["eval", "policy", "--task", "stamp", "--controller", "expert", "--execute-steps", "8"]) == 2
     assert "--execute-steps re-plans a policy's chunks" in capsys.readouterr().err

@@ -228,6 +228,8 @@ def test_v2f_train_pointer_refuses_bad_vlm_flags_before_training(tiny, records, 
     assert "--resume train a VLM: pass --vlm" in capsys.readouterr().err
     assert main([*argv, "--vlm", str(tiny), "--head", "tiny", "--crop", "none", "--init", str(tmp_path)]) == 2
     assert "--head, --crop, --init train the keypoint head, not a VLM" in capsys.readouterr().err
+    assert main([*argv, "--vlm", str(tiny), "--preset", "quick"]) == 2
+    assert "--preset quick train the keypoint head, not a VLM" in capsys.readouterr().err
     assert main([*argv, "--vlm", str(tiny), "--resume"]) == 2
     assert "holds no checkpoint-N folder to resume from" in capsys.readouterr().err
     assert main([*argv, "--vlm", str(tiny), "--device", "tpu"]) == 2
