@@ -54,21 +54,9 @@ def chunk_inputs(config, seed: int) -> tuple[torch.Tensor, ...]:
 
 
 def run_chunk(sampler: FastSampler, step, inputs: tuple[torch.Tensor, ...]) -> torch.Tensor:
-    tokens, state, force, noise = inputs
-    pre = sampler._precompute(tokens, state, force)
-    x, dk = noise, 1.0 / sampler.steps
-    for s in range(sampler.steps):
-        x = step(
-            x,
-            dk,
-            pre["mods"][s],
-            pre["final_mod"][s],
-            pre["cross_a"],
-            pre["cross_c"],
-            pre["cross_b"][s],
-            pre["cross_bias"][s],
-        )
-    return x
+    """One chunk through the sampler's own precompute and Euler loop, with `step` as its Euler step."""
+    sampler._step = step
+    return sampler.sample(*inputs)
 
 
 @contextlib.contextmanager
