@@ -167,8 +167,9 @@ def _teleop(args: argparse.Namespace) -> int:
 # -- v2f run --robot xarm -----------------------------------------------------------------------------
 
 
-def run_on_xarm(args: argparse.Namespace, task, pointer, policy, rrd: Path) -> int:
-    """V2F on the real cell (or its dry run): the sim's stage machine and force guard, a `NoJudge`."""
+def run_on_xarm(args: argparse.Namespace, task, pointer, policy, rrd: Path, thread_choice: dict | None = None) -> int:
+    """V2F on the real cell (or its dry run): the sim's stage machine and force guard, a `NoJudge`;
+    `thread_choice` is `--threads auto`'s, for the report."""
     from cli.output import execution_from
     from v2f.errors import ConfigError
     from v2f.hardware.cell import open_cell
@@ -196,6 +197,8 @@ def run_on_xarm(args: argparse.Namespace, task, pointer, policy, rrd: Path) -> i
     figures["force_holds"] = robot.force_holds
     figures["box_holds"] = robot.box_holds
     figures["controller_warnings"] = robot.warnings
+    if thread_choice is not None:
+        figures["thread_choice"] = thread_choice
     if args.dry_run:
         figures["sent"] = robot.arm.counts()
     if args.json:
@@ -219,6 +222,13 @@ def check_robot_flags(args: argparse.Namespace) -> None:
         raise ConfigError("--robot xarm needs --config FILE: the cell's robot config (docs/hardware.md)")
     if args.pointer == "oracle" or args.scene == "oracle":
         raise ConfigError("the oracle pointer and scene exist only in simulation; drop --pointer/--scene oracle")
+    if args.execution != "blocking" or args.delay_steps != 0:
+        # The modes charge a simulated inference time afterwards; on the arm the loop waits for the
+        # prediction in real time, so any charge would count that time twice.
+        raise ConfigError(
+            "--execution and --delay-steps simulate the inference time; on the arm the loop waits for each "
+            "prediction (blocking) in real time: drop them for --robot xarm"
+        )
 
 
 def add_robot_flags(parser: argparse.ArgumentParser) -> None:

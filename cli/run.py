@@ -76,8 +76,9 @@ def _run(args: argparse.Namespace) -> int:
         print(f"v2f: error: {error}", file=sys.stderr)
         return 2
     thread_choice = _set_policy_threads(policy, args.threads, args.quiet)
+    policy.warm_up()  # at the chosen threads: a compiled sampler compiles here, not at the handover
     if args.robot == "xarm":
-        return run_on_xarm(args, task, pointer, policy, rrd)
+        return run_on_xarm(args, task, pointer, policy, rrd, thread_choice)
     if not args.quiet:
         print(f"[v2f run] {task_name} ({args.region}, seed {args.seed}): {args.instruction!r}", file=sys.stderr)
     result = run_v2f(

@@ -29,7 +29,7 @@ from contact_policy.errors import ContactPolicyError
 from contact_policy.model import ForceFlow, PolicyBatch
 from contact_policy.normalizer import MinMax, Normalizer
 from contact_policy.policy import ForceFlowPolicy, PolicyObservation
-from contact_policy.threads import choose_threads
+from contact_policy.threads import choose_threads, thread_candidates
 from contact_policy.train import Trainer
 
 
@@ -132,6 +132,8 @@ def benchmark_policy(
     `auto_threads`, the intra-op threads are chosen by timing the fast path at each count under the same
     conditions (`contact_policy.threads.choose_threads`) before the timed calls."""
     say = progress or (lambda _message: None)
+    if warmup < 1:
+        raise ValueError(f"warmup must be >= 1 (the first fast call compiles), got {warmup}")
     if busy:
         _cores_to_keep_busy(busy)  # refused before anything is built
     config, _ = preset_config(preset)
@@ -170,12 +172,19 @@ def benchmark_policy(
         timed(baseline, i)
     fast_ms, base_ms, max_diff = [], [], 0.0
     choice = None
+    if auto_threads:  # a compiled graph is specialised to its thread count: compile each count's now
+        threads = torch.get_num_threads()
+        for count in thread_candidates():
+            torch.set_num_threads(count)
+            timed(fast, 0)
+        torch.set_num_threads(threads)
     with busy_cores(busy) as spun:
         if spun.cores:
             say(f"cores {spun.cores} kept busy by other processes while timing")
         if auto_threads:
             choice = choose_threads(lambda: timed(fast, 0))
             say(f"threads: {choice.threads} (slowest call per count: {choice.to_json()['slowest_ms']} ms)")
+            timed(baseline, 0)  # the plain path's first call at the chosen count, untimed as the fast one's
         for i in range(warmup, warmup + calls):
             order = (fast, baseline) if i % 2 else (baseline, fast)
             results = {id(p): timed(p, i) for p in order}

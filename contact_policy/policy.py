@@ -28,7 +28,7 @@ import torch
 
 from contact_policy import flow, frames
 from contact_policy.checkpoint import load_model
-from contact_policy.config import FORCE_DIM, MOTION_DIM, ForceFlowConfig
+from contact_policy.config import FORCE_DIM, MOTION_DIM, STATE_DIM, ForceFlowConfig
 from contact_policy.errors import ObservationError
 from contact_policy.fast import FastSampler, PlainSampler
 from contact_policy.flow import Guide
@@ -112,6 +112,7 @@ class ForceFlowPolicy:
         )
         self._seed = seed
         self.last_normalized: np.ndarray | None = None  # the last chunk in normalised units, for diagnostics
+        self._warmed_at: int | None = None  # the intra-op thread count `warm_up` last ran at
         self.reset()
 
     @staticmethod
@@ -136,6 +137,24 @@ class ForceFlowPolicy:
         elif handover_pose is not None:
             pose = _vector(handover_pose, (7,), "handover_pose")
             self._reference = (pose[:3], frames.quat_to_matrix(pose[3:]))
+
+    def warm_up(self) -> None:
+        """Run the sampler once on blank inputs of every shape a closed loop gives it, leaving the policy's
+        state alone. A compiled sampler compiles at its first call (a minute or more); warmed up before the
+        episode, that call is not the first chunk, whose time would otherwise be charged to the arm. A
+        compiled graph is specialised to the intra-op thread count: warm up after setting it."""
+        if self._warmed_at == torch.get_num_threads():
+            return
+        c = self.config
+        blank = torch.zeros((c.obs_horizon, 2, 3, c.image_height, c.image_width), dtype=torch.uint8)
+        blank = blank.to(self.device)
+        for count in range(1, c.obs_horizon + 1):  # frames are encoded once each: 1 to To new ones per chunk
+            tokens = self.sampler.encode_images(blank[:count])
+        state = torch.zeros((1, c.obs_horizon, STATE_DIM), device=self.device)
+        force = torch.zeros((1, c.force_history, FORCE_DIM), device=self.device)
+        noise = torch.zeros((1, c.action_horizon, c.action_dim), device=self.device)
+        self.sampler.sample(tokens[None], state, force, noise)
+        self._warmed_at = torch.get_num_threads()
 
     def observe(self, observation: PolicyObservation) -> None:
         """Append one control step to the observation and force-history buffers."""

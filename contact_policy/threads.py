@@ -32,10 +32,21 @@ def available_cores() -> int:
     return len(os.sched_getaffinity(0))
 
 
+def thread_candidates(cores: int | None = None) -> list[int]:
+    """The counts `choose_threads` tries by default: 1, 2, half and all of the cores (at most four).
+
+    Not every count: a compiled sampler's graphs are specialised to the thread count (its GEMM kernels
+    fix their OpenMP team size), so each count tried compiles them again, and dynamo gives up compiling
+    a function after 8 versions, falling back to eager: four counts times the encoder's shapes (one
+    and two new frames a chunk) stay within that."""
+    cores = available_cores() if cores is None else cores
+    return sorted({count for count in (1, 2, cores // 2, cores) if 1 <= count <= cores})
+
+
 def choose_threads(call: Callable[[], object], candidates: Sequence[int] | None = None, calls: int = 4) -> ThreadChoice:
-    """Time `call` (after one untimed call) at each intra-op thread count in `candidates` (default 1 to the
-    available cores), set torch to the count whose slowest call was quickest, and return the choice."""
-    counts = list(candidates) if candidates is not None else list(range(1, available_cores() + 1))
+    """Time `call` (after one untimed call) at each intra-op thread count in `candidates` (default
+    `thread_candidates()`), set torch to the count whose slowest call was quickest, and return the choice."""
+    counts = list(candidates) if candidates is not None else thread_candidates()
     if not counts or min(counts) < 1 or calls < 1:
         raise ValueError(f"thread candidates must be >= 1 and calls >= 1, got {counts} and {calls}")
     slowest: dict[int, float] = {}

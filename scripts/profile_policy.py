@@ -1,9 +1,12 @@
 """Where the time of one chunk goes: stage timings and the top operators, plain path vs fast path.
 
     python scripts/profile_policy.py --preset paper [--dtype bf16] [--steps 20] [--threads N] [--repeats 5]
+        [--kernels]
 
 Random weights (zero-initialised layers drawn too), one batch-1 chunk with To frames x 2 views encoded.
 Prints median milliseconds per stage and, from torch.profiler, the operators with the most self time.
+`--kernels` names every kernel inductor generated in that table (its `cpp.enable_kernel_profile`), so
+the compiled graphs' time splits into the GEMMs and fused element-wise kernels it consists of.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import statistics
 import time
 
 import torch
+import torch._inductor.config
 from torch.profiler import ProfilerActivity, profile
 
 from contact_policy.bench import randomize_zero_init
@@ -46,7 +50,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--rows", type=int, default=12)
     parser.add_argument("--no-compile", action="store_true")
+    parser.add_argument("--kernels", action="store_true", help="profile each generated kernel (compiles again)")
     args = parser.parse_args()
+    if args.kernels:  # read when a graph is compiled, so set before the fast path is built
+        torch._inductor.config.cpp.enable_kernel_profile = True
     if args.threads:
         torch.set_num_threads(args.threads)
     config, _ = preset(args.preset)

@@ -97,6 +97,28 @@ def test_async_predicts_while_the_old_chunk_runs_and_joins_at_the_arrival_row(mo
         assert prefix is None
 
 
+def test_a_delay_longer_than_the_executed_rows_freezes_every_row_that_runs_meanwhile():
+    # Delay 10 > execute 8: the next prediction starts at row 1 (the earliest, execute - 1 rows ahead)
+    # and 10 old rows run before the new chunk arrives: all of them are frozen, not just 7.
+    ran, controller, policy = _run(Execution("rtc-identity", 10), 10 + 1 + 10 + 4)
+    assert ran[10] == "0.0" and ran[11:21] == [f"0.{k}" for k in range(1, 11)]
+    assert ran[21:25] == [f"1.{k}" for k in range(10, 14)]  # chunk 1 from the row of its arrival
+    prefix = policy.prefixes[1]
+    assert prefix.start == 1 and prefix.frozen == 10
+    assert controller.stats.overruns == 0
+
+
+@pytest.mark.parametrize("mode", ["async", "rtc", "rtc-identity"])
+def test_a_delay_past_the_whole_chunk_is_an_overrun_not_a_crash(mode):
+    # Delay 20 > horizon 16: the old chunk runs out (held, idle) and the new one arrives with every row
+    # in the past; the next prediction then starts past the running chunk's end, with no plan to continue.
+    ran, controller, policy = _run(Execution(mode, 20), 20 + 3 * 21)
+    stats = controller.stats
+    assert stats.overruns >= 2 and stats.idle_steps > 20
+    assert all(p is None for p in policy.prefixes[2:])  # no rows left of the running chunk: unguided
+    assert ran[-1].endswith(".15")  # a chunk taken over after an overrun runs from its last row
+
+
 def test_a_measured_delay_charges_the_wall_time_of_each_prediction(monkeypatch):
     times = iter([0.0, 0.1, 1.0, 1.25])  # 100 ms, then 250 ms
     monkeypatch.setattr("v2f.runtime.policy.time.perf_counter", lambda: next(times))
@@ -165,6 +187,26 @@ def test_rtc_inpaints_the_frozen_rows_towards_the_previous_plan(tiny_policy_part
     target = planned[2:5, :7]
     assert np.abs(guided[:3, :7] - target).mean() < 0.25 * np.abs(free[:3, :7] - target).mean()
     assert np.isfinite(guided).all()
+
+
+def test_warm_up_runs_every_encoder_shape_once_and_leaves_the_policy_as_it_was(tiny_policy_parts):
+    model, normalizer = tiny_policy_parts
+    reference = ForceFlowPolicy(model, normalizer, fast=True, compile=False)
+    c = reference.config
+    image = np.full((c.camera_height, c.camera_width, 3), 90, np.uint8)
+    obs = PolicyObservation(image, image, np.array([0.4, 0.0, 0.3, 0.0, 1.0, 0.0, 0.0]), 0.0, np.ones(6))
+    reference.reset()
+    expected = reference.predict_chunk(obs).normalized
+    policy = ForceFlowPolicy(model, normalizer, fast=True, compile=False)
+    encoded = []
+    encode = policy.sampler.encode_images
+    policy.sampler.encode_images = lambda images: encoded.append(images.shape[0]) or encode(images)
+    policy.reset()
+    policy.warm_up()
+    assert encoded == list(range(1, c.obs_horizon + 1))  # a chunk encodes 1 to To new frames
+    policy.warm_up()  # once per thread count
+    assert len(encoded) == c.obs_horizon
+    assert np.array_equal(policy.predict_chunk(obs).normalized, expected)  # same noise, same history
 
 
 def test_boundary_jerk_measures_the_jump_at_a_switch_not_a_smooth_path():

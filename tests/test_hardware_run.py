@@ -81,5 +81,8 @@ def test_run_on_the_xarm_needs_a_config_and_refuses_the_oracles(tmp_path, capsys
     path = save_config(cell_config(), tmp_path / "cell.toml")
     assert main([*base, "--config", str(path), "--pointer", "oracle"]) == 2
     assert "exist only in simulation" in capsys.readouterr().err
+    for flags in (["--execution", "rtc-identity"], ["--delay-steps", "measured"], ["--delay-steps", "3"]):
+        assert main([*base, "--config", str(path), *flags]) == 2
+        assert "drop them for --robot xarm" in capsys.readouterr().err
     assert main(["run", "--instruction", "press the bottle", "--dry-run"]) == 2
     assert "--config and --dry-run are for --robot xarm" in capsys.readouterr().err

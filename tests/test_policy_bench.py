@@ -81,6 +81,13 @@ def test_threads_are_chosen_by_the_slowest_call_and_set():
         torch.set_num_threads(before)
 
 
+@pytest.mark.parametrize(("cores", "expected"), [(1, [1]), (2, [1, 2]), (3, [1, 2, 3]), (16, [1, 2, 8, 16])])
+def test_thread_candidates_are_few_enough_to_compile_each(cores, expected):
+    from contact_policy.threads import thread_candidates
+
+    assert thread_candidates(cores) == expected
+
+
 def test_threads_flag_takes_a_count_or_auto():
     import argparse
 

@@ -9,6 +9,7 @@ policy (`evaluate_lerobot`) runs through the same loop, judge and cost, from the
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -122,8 +123,9 @@ class PolicyEvalReport:
         }
 
     def execution_summary(self) -> dict:
-        """The trials' chunk execution figures averaged (idle steps, inference time, delay, boundary jerk)."""
-        figures = [e["execution"] for e in self.episodes if "execution" in e]
+        """The chunk execution figures (idle steps, overruns, inference time, delay, boundary jerk) averaged
+        over the trials that predicted a chunk: one that ended before the handover has none to average."""
+        figures = [e["execution"] for e in self.episodes if e.get("execution", {}).get("chunks")]
         if not figures:
             return {}
         return {f"mean_{key.removeprefix('mean_')}": float(np.mean([f[key] for f in figures])) for key in figures[0]}
@@ -187,8 +189,12 @@ def evaluate_policy(
     `execute` re-plans after that many rows of each chunk instead of the checkpoint's `action_execute`;
     `execution` sets how prediction time is spent (`Execution`: blocking, async, rtc, and the delay)."""
     task = make_task(task_name)
+    # Delays are charged in the simulated robot's control periods.
+    execution = dataclasses.replace(execution or Execution(), control_hz=SimConfig().control_hz)
     policy = policy_factory()
     PolicyController(policy, execute, execution)  # a bad `execute` fails here, before any episode
+    if hasattr(policy, "warm_up"):
+        policy.warm_up()  # compile (when compiled) before the first trial, not inside its first chunk
 
     def make(instance: TaskInstance, trial_seed: int) -> Controller:
         return PolicyAfterHandover(

@@ -200,6 +200,7 @@ def _load(request: EvalRequest) -> None:
             f"the {request.arm} arm needs a policy trained with --mode {mode}; this one was trained in "
             f"{policy.config.mode!r} mode"
         )
+    policy.warm_up()  # compile (when compiled) now, not inside the first trial's first chunk
     pointer = request.pointer  # "oracle" is made per scene, in the trial
     if request.use_v2f and request.pointer != "oracle":
         from pointing.pointer import open_pointer

@@ -15,6 +15,7 @@ scene, the ground-truth pointer) comes in through its arguments.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -273,7 +274,9 @@ class V2FEpisode:
         began = time.perf_counter()
         limit_s = self.config.interaction_timeout_s or self.task.episode_seconds
         self.policy.reset(handover_pose=obs.tcp_pose.as_vector())
-        controller = PolicyController(self.policy, execution=self.config.execution)
+        # Delays are charged in this robot's control periods, whatever rate the config was written for.
+        execution = dataclasses.replace(self.config.execution, control_hz=self.robot.control_hz)
+        controller = PolicyController(self.policy, execution=execution)
         self._policy_controller = controller
         outcome = self._loop.run(
             controller,
@@ -283,7 +286,7 @@ class V2FEpisode:
             stop_on_success=True,
             checks=[lambda obs: self._watchdog(obs, controller, result)],
         )
-        result.execution = controller.stats.to_json(self.config.execution.control_hz)
+        result.execution = controller.stats.to_json(execution.control_hz)
         if outcome.ending == "success":
             result.success, result.stage, result.reason = True, Stage.DONE.value, "task completed"
             result.stage_seconds["interaction"] = time.perf_counter() - began

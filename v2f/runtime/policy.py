@@ -65,7 +65,10 @@ class Execution:
 
     `delay_steps` is the inference time charged in control steps: an int for a fixed delay
     (deterministic; 0 lets the simulator wait for the policy, as all figures before these modes
-    did), or None to charge each prediction's measured wall time.
+    did), or None to charge each prediction's measured wall time. A delay of `execute` steps or
+    more leaves the non-blocking modes nothing to run from the old chunk for part of the wait: the
+    arm holds its last target there (counted as idle), and a delay past the chunk's whole length
+    makes the new chunk arrive with every row in the past (counted as an overrun).
     """
 
     mode: str = "blocking"
@@ -88,6 +91,7 @@ class ExecutionStats:
     inference_ms: list[float] = field(default_factory=list)
     delays: list[int] = field(default_factory=list)  # steps charged per prediction
     idle_steps: int = 0  # control periods the arm held still waiting for a chunk
+    overruns: int = 0  # predictions that took longer than a whole chunk: taken over at its last row
     switch_steps: list[int] = field(default_factory=list)  # controller steps at which a new chunk took over
     targets: list[np.ndarray] = field(default_factory=list)  # the commanded tcp position of every period
 
@@ -106,6 +110,7 @@ class ExecutionStats:
     def to_json(self, control_hz: float) -> dict:
         return {
             "idle_steps": self.idle_steps,
+            "overruns": self.overruns,
             "chunks": len(self.delays),
             "mean_inference_ms": float(np.mean(self.inference_ms)) if self.inference_ms else 0.0,
             "mean_delay_steps": float(np.mean(self.delays)) if self.delays else 0.0,
@@ -142,7 +147,11 @@ class PolicyController:
         self._chunk = None
         self._row = 0
         self._pending = None  # (chunk, steps until it takes over, its row then)
-        self._delay_estimate = self.execution.delay_steps or 0
+        # The last prediction's delay, as the next one's estimate: `_frozen_rows` is how many rows of the
+        # running chunk will have run when the next chunk arrives; `_lead` how early to start predicting,
+        # at most execute - 1 rows before the re-plan is due (a prediction needs the chunk's latest state).
+        self._frozen_rows = self.execution.delay_steps or 0
+        self._lead = min(self._frozen_rows, self.execute - 1)
         self._hold: Command | None = None
         self._last: Command | None = None
         self.last_predicted_force: np.ndarray | None = None
@@ -158,7 +167,7 @@ class PolicyController:
             command = self._wait(obs, policy_obs)
         elif self._chunk is None or (self.execution.mode == "blocking" and self._row >= self.execute):
             command = self._blocking_predict(obs, policy_obs)
-        elif self.execution.mode != "blocking" and self._row >= self.execute - self._delay_estimate:
+        elif self.execution.mode != "blocking" and self._row >= self.execute - self._lead:
             command = self._start_background(obs, policy_obs)
         else:
             self.policy.observe(policy_obs)
@@ -181,11 +190,12 @@ class PolicyController:
 
     def _start_background(self, obs: Observation, policy_obs) -> Command:
         prefix = None
-        if self.execution.mode.startswith("rtc"):
+        # Past the running chunk's last row (an earlier overrun) there is no plan left to continue.
+        if self.execution.mode.startswith("rtc") and self._row < self.horizon:
             from contact_policy.policy import ChunkPrefix
 
             jacobian = self.execution.mode == "rtc"
-            prefix = ChunkPrefix(self._chunk, self._row, self._delay_estimate, jacobian=jacobian)
+            prefix = ChunkPrefix(self._chunk, self._row, self._frozen_rows, jacobian=jacobian)
         chunk, delay = self._predict(policy_obs, prefix)
         if delay == 0:
             return self._take_over(chunk, 0, obs)
@@ -219,11 +229,14 @@ class PolicyController:
             delay = int(np.ceil(seconds * self.execution.control_hz))
         self.stats.inference_ms.append(1000.0 * seconds)
         self.stats.delays.append(delay)
-        self._delay_estimate = min(delay, self.execute - 1)  # the next prediction starts this early
+        self._frozen_rows, self._lead = delay, min(delay, self.execute - 1)
         return chunk, delay
 
     def _take_over(self, chunk, row: int, obs: Observation) -> Command:
-        self._chunk, self._row, self._hold = chunk, min(row, self.horizon - 1), None
+        if row >= self.horizon:  # every row of the new chunk lies in the past: run its last one
+            self.stats.overruns += 1
+            row = self.horizon - 1
+        self._chunk, self._row, self._hold = chunk, row, None
         if self.chunks > 1:
             self.stats.switch_steps.append(len(self.stats.targets) + 1)  # this period, counted from 1
         return self._next_row(obs)
