@@ -148,8 +148,8 @@ class PolicyController:
         self._row = 0
         self._pending = None  # (chunk, steps until it takes over, its row then)
         # The last prediction's delay, as the next one's estimate: `_frozen_rows` is how many rows of the
-        # running chunk will have run when the next chunk arrives; `_lead` how early to start predicting,
-        # at most execute - 1 rows before the re-plan is due (a prediction needs the chunk's latest state).
+        # running chunk will have run when the next chunk arrives; `_lead` how many rows before the re-plan
+        # is due to start predicting, at most execute - 1, so every chunk runs a row before the next starts.
         self._frozen_rows = self.execution.delay_steps or 0
         self._lead = min(self._frozen_rows, self.execute - 1)
         self._hold: Command | None = None
