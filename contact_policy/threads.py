@@ -43,18 +43,27 @@ def thread_candidates(cores: int | None = None) -> list[int]:
     return sorted({count for count in (1, 2, cores // 2, cores) if 1 <= count <= cores})
 
 
-def choose_threads(call: Callable[[], object], candidates: Sequence[int] | None = None, calls: int = 4) -> ThreadChoice:
+def choose_threads(
+    call: Callable[[], object],
+    candidates: Sequence[int] | None = None,
+    calls: int = 4,
+    setup: Callable[[], object] | None = None,
+) -> ThreadChoice:
     """Time `call` (after one untimed call) at each intra-op thread count in `candidates` (default
-    `thread_candidates()`), set torch to the count whose slowest call was quickest, and return the choice."""
+    `thread_candidates()`), set torch to the count whose slowest call was quickest, and return the choice.
+    `setup`, when given, runs untimed before every call (what the timed work needs, not part of it)."""
     counts = list(candidates) if candidates is not None else thread_candidates()
     if not counts or min(counts) < 1 or calls < 1:
         raise ValueError(f"thread candidates must be >= 1 and calls >= 1, got {counts} and {calls}")
     slowest: dict[int, float] = {}
+    prepare = setup or (lambda: None)
     for count in counts:
         torch.set_num_threads(count)
+        prepare()
         call()  # the first call at a new count pays for its thread pool
         times = []
         for _ in range(calls):
+            prepare()
             began = time.perf_counter()
             call()
             times.append(1e3 * (time.perf_counter() - began))
@@ -72,13 +81,12 @@ def choose_policy_threads(policy, calls: int = 4) -> ThreadChoice:
     config = policy.config
     observations = synthetic_observations(config.force_history, config.camera_height, config.camera_width, seed=0)
 
-    def predict() -> None:
+    def fresh_history() -> None:  # the frames' resizing is the observe calls' work, not the chunk's
         policy.reset()
-        for observation in observations[:-1]:
+        for observation in observations:
             policy.observe(observation)
-        policy.predict_chunk(observations[-1])
 
     try:
-        return choose_threads(predict, calls=calls)
+        return choose_threads(policy.predict_chunk, calls=calls, setup=fresh_history)
     finally:
         policy.reset()

@@ -77,6 +77,39 @@ def test_threads_are_chosen_by_the_slowest_call_and_set():
         assert choose_threads(stalls_on_two, candidates=[1, 2], calls=4).threads == 1
         with pytest.raises(ValueError, match="candidates must be >= 1"):
             choose_threads(call, candidates=[0])
+
+        prepared = []  # setup runs before every call, untimed
+
+        def setup():
+            prepared.append(1)
+            time.sleep(0.03)
+
+        choice = choose_threads(lambda: time.sleep(0.002), candidates=[1, 2], calls=3, setup=setup)
+        assert len(prepared) == 2 * (1 + 3) and max(choice.slowest_ms.values()) < 25
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_a_policys_threads_are_chosen_on_its_own_chunk_and_it_is_left_reset():
+    import torch
+    from contact_policy_stores import tiny_config
+
+    from contact_policy.bench import unit_normalizer
+    from contact_policy.model import ForceFlow
+    from contact_policy.policy import ForceFlowPolicy
+    from contact_policy.threads import choose_policy_threads, thread_candidates
+
+    before = torch.get_num_threads()
+    torch.manual_seed(0)
+    policy = ForceFlowPolicy(ForceFlow(tiny_config()), unit_normalizer(), compile=False)
+    predicted = []
+    predict = policy.predict_chunk
+    policy.predict_chunk = lambda *a: predicted.append(len(policy._frames)) or predict(*a)
+    try:
+        choice = choose_policy_threads(policy, calls=2)
+        assert sorted(choice.slowest_ms) == thread_candidates() and torch.get_num_threads() == choice.threads
+        assert set(predicted) == {policy.config.obs_horizon}  # a full history each time, observed untimed
+        assert len(policy._frames) == 0  # reset afterwards: the episode starts from its own handover
     finally:
         torch.set_num_threads(before)
 
