@@ -12,6 +12,17 @@ def print_json(payload: dict) -> None:
     sys.stdout.flush()
 
 
+def print_figures(figures: dict, as_json: bool) -> int:
+    """A command's or script's figures: one JSON object on stdout, or one aligned line each on stderr."""
+    if as_json:
+        print_json(figures)
+    else:
+        width = max(map(len, figures)) + 2
+        for key, value in figures.items():
+            print(f"{key:{width}s} {value}", file=sys.stderr)
+    return 0
+
+
 def add_compile_flag(parser) -> None:
     """`--compile` for commands that run a contact policy: one flag, one explanation."""
     parser.add_argument(

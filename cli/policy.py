@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 from cli.arguments import count, positive, seed, threads, writable_output
 from cli.config_flags import add_config_flags, config_changes
-from cli.output import print_json
+from cli.output import print_figures, print_json
 from cli.vocabulary import add_flag
 
 if TYPE_CHECKING:
@@ -82,17 +82,6 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _report(figures: dict, as_json: bool) -> int:
-    """A bench's figures: one JSON object on stdout, or one line each on stderr."""
-    if as_json:
-        print_json(figures)
-    else:
-        width = max(map(len, figures)) + 2
-        for key, value in figures.items():
-            print(f"{key:{width}s} {value}", file=sys.stderr)
-    return 0
-
-
 def _bench(args: argparse.Namespace) -> int:
     from contact_policy.bench import benchmark_policy
 
@@ -113,7 +102,7 @@ def _bench(args: argparse.Namespace) -> int:
     except _known_errors() as error:
         print(f"v2f: error: {error}", file=sys.stderr)
         return 2
-    return _report(figures, args.json)
+    return print_figures(figures, args.json)
 
 
 def _bench_train(args: argparse.Namespace) -> int:
@@ -131,7 +120,7 @@ def _bench_train(args: argparse.Namespace) -> int:
     except _known_errors() as error:
         print(f"v2f: error: {error}", file=sys.stderr)
         return 2
-    return _report(figures, args.json)
+    return print_figures(figures, args.json)
 
 
 def register(commands: argparse._SubParsersAction, groups: CommandGroups) -> None:

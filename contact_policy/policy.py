@@ -146,8 +146,7 @@ class ForceFlowPolicy:
         if self._warmed_at == torch.get_num_threads():
             return
         c = self.config
-        blank = torch.zeros((c.obs_horizon, 2, 3, c.image_height, c.image_width), dtype=torch.uint8)
-        blank = blank.to(self.device)
+        blank = torch.zeros((c.obs_horizon, 2, 3, c.image_height, c.image_width), dtype=torch.uint8, device=self.device)
         for count in range(1, c.obs_horizon + 1):  # frames are encoded once each: 1 to To new ones per chunk
             tokens = self.sampler.encode_images(blank[:count])
         state = torch.zeros((1, c.obs_horizon, STATE_DIM), device=self.device)

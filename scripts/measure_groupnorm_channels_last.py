@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import statistics
 import sys
@@ -30,6 +29,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from cli.output import print_figures
 from contact_policy.bench import randomize_zero_init, synthetic_batches
 from contact_policy.config import preset
 from contact_policy.train import Trainer
@@ -100,8 +100,8 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    if args.steps < 1 or args.warmup < 1:
-        parser.error("--steps and --warmup must be >= 1")
+    if min(args.steps, args.warmup, args.threads) < 1:
+        parser.error("--steps, --warmup and --threads must be >= 1")
     torch.set_num_threads(args.threads)
     config, train = preset("sim")
     device = torch.device("cpu")
@@ -140,11 +140,7 @@ def main() -> None:
         "threads": args.threads,
         "load_average": round(os.getloadavg()[0], 2),
     }
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key}: {value}")
+    print_figures(result, args.json)
 
 
 if __name__ == "__main__":

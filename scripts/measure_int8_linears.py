@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import statistics
 import sys
 import time
@@ -29,6 +28,7 @@ import time
 import torch
 import torch.nn.functional as F
 
+from cli.output import print_figures
 from contact_policy.bench import randomize_zero_init
 from contact_policy.config import preset as preset_config
 from contact_policy.fast import FastSampler
@@ -148,11 +148,7 @@ def main() -> None:
         "int8_max_abs_diff": diff["int8"],
         "compile_seconds": round(compile_s, 1),
     }
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key}: {value}")
+    print_figures(result, args.json)
 
 
 if __name__ == "__main__":

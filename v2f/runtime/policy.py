@@ -147,11 +147,9 @@ class PolicyController:
         self._chunk = None
         self._row = 0
         self._pending = None  # (chunk, steps until it takes over, its row then)
-        # The last prediction's delay, as the next one's estimate: `_frozen_rows` is how many rows of the
-        # running chunk will have run when the next chunk arrives; `_lead` how many rows before the re-plan
-        # is due to start predicting, at most execute - 1, so every chunk runs a row before the next starts.
-        self._frozen_rows = self.execution.delay_steps or 0
-        self._lead = min(self._frozen_rows, self.execute - 1)
+        # The last prediction's delay, the next one's estimate: the rows of the running chunk that will
+        # have run when the next chunk arrives.
+        self._expected_delay = self.execution.delay_steps or 0
         self._hold: Command | None = None
         self._last: Command | None = None
         self.last_predicted_force: np.ndarray | None = None
@@ -167,7 +165,7 @@ class PolicyController:
             command = self._wait(obs, policy_obs)
         elif self._chunk is None or (self.execution.mode == "blocking" and self._row >= self.execute):
             command = self._blocking_predict(obs, policy_obs)
-        elif self.execution.mode != "blocking" and self._row >= self.execute - self._lead:
+        elif self.execution.mode != "blocking" and self._row >= self.execute - self._lead():
             command = self._start_background(obs, policy_obs)
         else:
             self.policy.observe(policy_obs)
@@ -195,7 +193,7 @@ class PolicyController:
             from contact_policy.policy import ChunkPrefix
 
             jacobian = self.execution.mode == "rtc"
-            prefix = ChunkPrefix(self._chunk, self._row, self._frozen_rows, jacobian=jacobian)
+            prefix = ChunkPrefix(self._chunk, self._row, self._expected_delay, jacobian=jacobian)
         chunk, delay = self._predict(policy_obs, prefix)
         if delay == 0:
             return self._take_over(chunk, 0, obs)
@@ -218,6 +216,11 @@ class PolicyController:
 
     # -- helpers ----------------------------------------------------------------------------------
 
+    def _lead(self) -> int:
+        """Rows before the re-plan is due at which the next prediction starts: the expected delay, at most
+        execute - 1, so every chunk runs a row before the next prediction starts."""
+        return min(self._expected_delay, self.execute - 1)
+
     def _predict(self, policy_obs, prefix):
         began = time.perf_counter()
         chunk = (
@@ -229,7 +232,7 @@ class PolicyController:
             delay = int(np.ceil(seconds * self.execution.control_hz))
         self.stats.inference_ms.append(1000.0 * seconds)
         self.stats.delays.append(delay)
-        self._frozen_rows, self._lead = delay, min(delay, self.execute - 1)
+        self._expected_delay = delay
         return chunk, delay
 
     def _take_over(self, chunk, row: int, obs: Observation) -> Command:
